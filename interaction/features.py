@@ -23,6 +23,7 @@ compares postures.
 
 from __future__ import annotations
 
+from math import atan2, cos, sin, sqrt
 from typing import Any, Protocol
 
 import numpy as np
@@ -31,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from interaction.bodyframe import to_body_frame
 from interaction.exceptions import FeatureError
 from interaction.layouts import HUMAN_BONES, HUMAN_INDEX, HUMAN_JOINTS
-from interaction.rotations import matrix_to_rotvec, rotvec_to_matrix
+from interaction.rotations import Rows, rotvec_to_rows, rows_to_rotvec
 
 _N = len(HUMAN_JOINTS)
 _TORSO = HUMAN_INDEX["torso"]
@@ -111,36 +112,41 @@ def _swing(rest: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return axis * scale[..., None]
 
 
-_DISTAL_CHILDREN = np.array(list(_DISTAL))
-_DISTAL_PARENTS = np.array(list(_DISTAL.values()))
+def _check_distal_rest() -> None:
+    """The frame path reads a distal swing in its parent's plane basis: same rest needed."""
+    for child, parent in _DISTAL.items():
+        if not np.array_equal(_REST[child], _REST[parent]):
+            raise FeatureError(
+                f"bone {HUMAN_BONES[child]} must rest along its parent {HUMAN_BONES[parent]}"
+            )
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n, 3) arrays (np.cross costs more than the sum here)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
+_check_distal_rest()
+
+_BONE_BASES = np.concatenate([_REST[:, None], _BASIS], axis=1)  # (14, 3, 3): rest, e1, e2
+"""Each bone's orthonormal basis as rows; in it a bone direction is (cos, .., ..) of its
+swing, and the swing's planar angles are angle / sin * (-c2, c1) (rest x e1 = e2)."""
 
 
-def _swing_rows(rest: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """:func:`_swing` for (n, 3) rows, with the single-frame path's cheap cross product."""
-    axis = _cross_rows(rest, direction)
-    sin = np.sqrt(np.einsum("bi,bi->b", axis, axis))
-    cos = np.einsum("bi,bi->b", rest, direction)
-    angle = np.arctan2(sin, cos)
-    scale = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-12), 1.0)
-    return axis * scale[:, None]
+def _bone_coordinates_matrix() -> np.ndarray:
+    """(42, 45): skeleton in torso-local axes, flattened -> each bone in its own basis."""
+    out = np.zeros((len(_BONES), 3, _N, 3))
+    for b, (a, c) in enumerate(_BONES):
+        out[b, :, c] += _BONE_BASES[b]
+        out[b, :, a] -= _BONE_BASES[b]
+    return out.reshape(3 * len(_BONES), 3 * _N)
 
 
-def _rotate_rows(rotvec: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """:func:`_rotate` for (n, 3) rows, with the single-frame path's cheap cross product."""
-    angle = np.sqrt(np.einsum("bi,bi->b", rotvec, rotvec))[:, None]
-    axis = np.where(angle > 1e-12, rotvec / np.maximum(angle, 1e-12), 0.0)
-    cos, sin = np.cos(angle), np.sin(angle)
-    along = np.einsum("bi,bi->b", axis, vectors)[:, None]
-    return vectors * cos + _cross_rows(axis, vectors) * sin + axis * along * (1.0 - cos)
+_BONE_COORDINATES = _bone_coordinates_matrix()
+_PARENT_OF_DISTAL = tuple(_DISTAL.get(b, -1) for b in range(len(_BONES)))
+"""Per bone: its parent bone if it is distal (its swing is relative to it), else -1."""
+_DISTAL_PARENTS = frozenset(_DISTAL.values())
+_TORSO_ROWS = np.zeros((2, _N))
+_TORSO_ROWS[0, _LEFT] = 1.0
+_TORSO_ROWS[0, _RIGHT] = -1.0
+_TORSO_ROWS[1, _NECK], _TORSO_ROWS[1, _TORSO] = 1.0, -1.0
+"""(2, 15): skeleton -> its left-right line and its spine (torso to neck)."""
+_MIN_TORSO_M, _MIN_BONE_M, _MIN_SIN = 1e-6, 1e-6, 1e-12
 
 
 def _rotate(rotvec: np.ndarray, vectors: np.ndarray) -> np.ndarray:
@@ -196,21 +202,26 @@ def torso_frames(body: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)], axis=-1)
 
 
-def _torso_frame(body: np.ndarray) -> np.ndarray:
-    """:func:`torso_frames` of one skeleton (15, 3), without the batch machinery."""
-    x = body[_LEFT[0]] + body[_LEFT[1]] - body[_RIGHT[0]] - body[_RIGHT[1]]
-    spine = body[_NECK] - body[_TORSO]
-    norm_x = float(np.sqrt(x @ x))
-    if norm_x < 1e-6:
+def _torso_frame_rows(line: list[float], spine: list[float]) -> Rows:
+    """:func:`torso_frames` of one skeleton from its left-right line and spine, as rows.
+
+    Raises:
+        FeatureError: The shoulders/hips coincide or the spine is parallel to them.
+    """
+    x0, x1, x2 = line
+    norm = sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if norm < _MIN_TORSO_M:
         raise FeatureError("a skeleton's left and right joints coincide: no torso frame")
-    x = x / norm_x
-    y = spine - (spine @ x) * x
-    norm_y = float(np.sqrt(y @ y))
-    if norm_y < 1e-6:
+    x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
+    s0, s1, s2 = spine
+    along = s0 * x0 + s1 * x1 + s2 * x2
+    y0, y1, y2 = s0 - along * x0, s1 - along * x1, s2 - along * x2
+    norm = sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    if norm < _MIN_TORSO_M:
         raise FeatureError("a skeleton's spine is parallel to its shoulders: no torso frame")
-    y = y / norm_y
-    z = np.array([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
-    return np.stack([x, y, z], axis=1)
+    y0, y1, y2 = y0 / norm, y1 / norm, y2 / norm
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
+    return (x0, y0, z0), (x1, y1, z1), (x2, y2, z2)
 
 
 class PostureFeatures(Protocol):
@@ -291,6 +302,8 @@ class AngleFeatures:
             FeatureError: Lengths of the wrong shape, not finite or not positive.
         """
         self.lengths: np.ndarray | None = None
+        self._rebuild_lengths: np.ndarray | None = None  # the lengths _rebuild was made for
+        self._rebuild = np.zeros((3 * _N, 3 * len(HUMAN_BONES)))
         if lengths is not None:
             self._set_lengths(lengths)
 
@@ -356,7 +369,8 @@ class AngleFeatures:
         if self.lengths is None:
             raise FeatureError("AngleFeatures has no bone lengths: call fit() first")
         f = _check_features(features, self.dim, self.kind)
-        frames = Rotation.from_rotvec(f[:, :3]).as_matrix()
+        # A copy: scipy rejects read-only buffers (such as a Response.features).
+        frames = Rotation.from_rotvec(np.array(f[:, :3])).as_matrix()
         swing = np.einsum("tbk,bki->tbi", f[:, 3:].reshape(-1, len(HUMAN_BONES), 2), _BASIS)
         local = _rotate(swing, np.broadcast_to(_REST[None], swing.shape))
         for child, parent in _DISTAL.items():
@@ -371,45 +385,99 @@ class AngleFeatures:
         """One body-frame skeleton (15, 3) in metres -> angles (31,) in rad.
 
         The live responder's path: equal to :meth:`encode` of that frame (to 1e-9,
-        tested) with plain numpy on (15, 3) and no scipy rotation objects. ``body`` must
-        already be in the body frame (torso at the origin, heading removed) and finite.
+        tested). Two small matrix products put every bone in its own basis (rest
+        direction, plane axes); the swings are then scalar maths on Python floats, which
+        costs less than numpy calls on (14,) arrays. A swing's cosine and sine come from
+        the bone's coordinates, so a distal bone is turned back by its parent's swing
+        without trigonometry. ``body`` must be in the body frame and finite (the caller
+        checks, once).
 
         Raises:
             FeatureError: A degenerate torso or a zero-length bone.
         """
-        frame = _torso_frame(body)  # local -> body
-        root = matrix_to_rotvec(frame)
-        bones = body[_BONE_CHILDREN] - body[_BONE_PARENTS]
-        length = np.sqrt(np.einsum("bi,bi->b", bones, bones))[:, None]
-        if np.any(length < 1e-6):
-            raise FeatureError("a skeleton has a zero-length bone: joint angles undefined")
-        local = (bones / length) @ frame  # frame^T @ d, per bone
-        swing = _swing_rows(_REST, local)
-        # Distal bones all at once (their parents are never distal).
-        in_parent = _rotate_rows(-swing[_DISTAL_PARENTS], local[_DISTAL_CHILDREN])
-        swing[_DISTAL_CHILDREN] = _swing_rows(_REST[_DISTAL_CHILDREN], in_parent)
-        planar = np.einsum("bi,bki->bk", swing, _BASIS)
-        out = np.empty(self.dim)
-        out[:3] = root
-        out[3:] = planar.reshape(-1)
-        return out
+        line, spine = (_TORSO_ROWS @ body).tolist()
+        rows = _torso_frame_rows(line, spine)  # local -> body
+        out = list(rows_to_rotvec(*rows))
+        local = body @ np.array(rows)  # frame^T @ p, per joint
+        coordinates = (_BONE_COORDINATES @ local.reshape(-1)).reshape(-1, 3).tolist()
+        turns: dict[int, tuple[float, float, float, float]] = {}  # cos, sin, plane axis
+        for bone, ((c0, c1, c2), parent) in enumerate(
+            zip(coordinates, _PARENT_OF_DISTAL, strict=True)
+        ):
+            if parent >= 0:
+                # Undo the parent's swing: a rotation by -angle in the plane of its rest
+                # direction and its plane axis n (both bones share one basis).
+                cos_a, sin_a, n1, n2 = turns[parent]
+                along_n, along_k = n1 * c1 + n2 * c2, n1 * c2 - n2 * c1
+                c0, turned = c0 * cos_a + along_n * sin_a, along_n * cos_a - c0 * sin_a
+                c1, c2 = turned * n1 - along_k * n2, turned * n2 + along_k * n1
+            sin_sq = c1 * c1 + c2 * c2
+            length_sq = c0 * c0 + sin_sq
+            if length_sq < _MIN_BONE_M * _MIN_BONE_M:
+                raise FeatureError("a skeleton has a zero-length bone: joint angles undefined")
+            if sin_sq > _MIN_SIN * _MIN_SIN * length_sq:
+                sin_a = sqrt(sin_sq)
+                scale = atan2(sin_a, c0) / sin_a
+                if bone in _DISTAL_PARENTS:
+                    length = sqrt(length_sq)
+                    turns[bone] = (c0 / length, sin_a / length, c1 / sin_a, c2 / sin_a)
+            else:
+                # On its rest direction the swing is zero (the batch path's 0/0 guard).
+                scale = 1.0 / sqrt(length_sq)
+                turns[bone] = (1.0, 0.0, 1.0, 0.0)
+            out += (-c2 * scale, c1 * scale)
+        return np.array(out)
 
     def decode_frame(self, features: np.ndarray) -> np.ndarray:
         """Angles (31,) in rad -> one skeleton (15, 3) in the body frame, metres.
 
-        The live responder's path: equal to :meth:`decode` of that row (to 1e-9, tested).
+        The live responder's path: equal to :meth:`decode` of that row (to 1e-9,
+        tested): each bone's direction in its own basis by scalar maths, then one product
+        with a matrix that holds the bases, the bone lengths and the tree (refolded only
+        when the lengths change), and one with the torso frame. ``features`` must be
+        finite (the caller's values).
 
         Raises:
             FeatureError: The bone lengths are not fitted.
         """
+        rebuild = self._rebuild_matrix()
+        values = np.asarray(features, dtype=np.float64).tolist()
+        frame = np.array(rotvec_to_rows(values[0], values[1], values[2]))
+        coordinates: list[float] = []
+        turns: dict[int, tuple[float, float, float, float]] = {}  # cos, sin, plane axis
+        for bone, parent in enumerate(_PARENT_OF_DISTAL):
+            p1, p2 = values[3 + 2 * bone], values[4 + 2 * bone]
+            angle = sqrt(p1 * p1 + p2 * p2)
+            if angle > _MIN_SIN:
+                cos_a, sin_a = cos(angle), sin(angle)
+                n1, n2 = p2 / angle, -p1 / angle
+                c0, c1, c2 = cos_a, sin_a * n1, sin_a * n2
+                if bone in _DISTAL_PARENTS:
+                    turns[bone] = (cos_a, sin_a, n1, n2)
+            else:
+                c0, c1, c2 = cos(angle), 0.0, 0.0
+                turns[bone] = (1.0, 0.0, 1.0, 0.0)
+            if parent >= 0:
+                # Apply the parent's swing: rotation by +angle (see encode_frame).
+                cos_a, sin_a, n1, n2 = turns[parent]
+                along_n, along_k = n1 * c1 + n2 * c2, n1 * c2 - n2 * c1
+                c0, turned = c0 * cos_a - along_n * sin_a, c0 * sin_a + along_n * cos_a
+                c1, c2 = turned * n1 - along_k * n2, turned * n2 + along_k * n1
+            coordinates += (c0, c1, c2)
+        # Joints in torso-local axes (sum of bone vectors from the torso), then rotated.
+        return (rebuild @ np.array(coordinates)).reshape(_N, 3) @ frame.T
+
+    def _rebuild_matrix(self) -> np.ndarray:
+        """(45, 42): bone directions in their bases -> joints in torso-local axes, metres."""
         if self.lengths is None:
             raise FeatureError("AngleFeatures has no bone lengths: call fit() first")
-        frame = rotvec_to_matrix(features[:3])
-        swing = np.einsum("bk,bki->bi", features[3:].reshape(-1, 2), _BASIS)
-        local = _rotate_rows(swing, _REST)
-        local[_DISTAL_CHILDREN] = _rotate_rows(swing[_DISTAL_PARENTS], local[_DISTAL_CHILDREN])
-        # Each joint is the sum of the bone vectors on its path from the torso.
-        return _ANCESTRY @ (self.lengths[:, None] * (local @ frame.T))
+        if self._rebuild_lengths is not self.lengths:
+            # out[j, i] = sum_b ancestry[j, b] * length[b] * sum_k bases[b, k, i] * c[b, k]
+            weights = _ANCESTRY * self.lengths[None, :]
+            rebuild = np.einsum("jb,bki->jibk", weights, _BONE_BASES).reshape(3 * _N, -1)
+            rebuild.setflags(write=False)
+            self._rebuild, self._rebuild_lengths = rebuild, self.lengths
+        return self._rebuild
 
     def to_json(self) -> dict[str, Any]:
         """``{"kind": "angles", "bone_lengths_m": [...]}``."""

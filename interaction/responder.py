@@ -18,11 +18,15 @@ The per-frame maths is numpy on arrays extracted once: for position features bot
 encoders and both PCA projections are folded into matrix products, and the mapping's
 scalings into its weights (:class:`~interaction.mapping.MappingState`). Encoders that
 offer ``encode_frame(body)`` / ``decode_frame(features)`` (the angle features do) are
-called on the one frame directly; any other encoder through its batch methods.
+called on the one frame directly; any other encoder through its batch methods. The
+frame is checked once, here (shape, then one sum that is finite exactly when no joint
+is NaN or infinite), so the encoder's frame path does no checking of its own. The
+reactor's skeleton is decoded only when :attr:`Response.skeleton` is read.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -160,7 +164,10 @@ class Responder:
         p = np.asarray(frame, dtype=np.float64)
         if p.shape != (_N, 3):
             raise InteractionError(f"responder frames must have shape ({_N}, 3), got {p.shape}")
-        if np.any(np.isinf(p)):
+        if math.isfinite(p.sum()):
+            # The usual frame, in one reduction: a NaN or an inf would make the sum one.
+            return p, 0
+        if np.isinf(p).any():
             raise InteractionError("responder frame holds infinite positions")
         missing = np.isnan(p).any(axis=1)
         if not missing.any():

@@ -9,27 +9,38 @@ rounding (tested), including rotations by angles near pi.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+
+Rows = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+"""A 3 x 3 matrix as three rows of Python floats (the live path's form)."""
 
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) in rad -> rotation matrix (3, 3) (Rodrigues' formula)."""
-    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    return np.array(rotvec_to_rows(float(rotvec[0]), float(rotvec[1]), float(rotvec[2])))
+
+
+def rotvec_to_rows(x: float, y: float, z: float) -> Rows:
+    """:func:`rotvec_to_matrix` of the rotation vector (x, y, z) in rad, as rows of floats."""
     angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-8:
-        # Second-order series: exact to rounding at these angles.
-        k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-        return np.eye(3) + k + 0.5 * (k @ k)
+        # Second-order series I + K + K^2 / 2: exact to rounding at these angles.
+        xx, yy, zz = x * x, y * y, z * z
+        xy, xz, yz = 0.5 * x * y, 0.5 * x * z, 0.5 * y * z
+        return (
+            (1.0 - 0.5 * (yy + zz), xy - z, xz + y),
+            (xy + z, 1.0 - 0.5 * (xx + zz), yz - x),
+            (xz - y, yz + x, 1.0 - 0.5 * (xx + yy)),
+        )
     x, y, z = x / angle, y / angle, z / angle
     c, s = math.cos(angle), math.sin(angle)
     t = 1.0 - c
-    return np.array(
-        [
-            [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
-            [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
-            [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
-        ]
+    return (
+        (c + x * x * t, x * y * t - z * s, x * z * t + y * s),
+        (y * x * t + z * s, c + y * y * t, y * z * t - x * s),
+        (z * x * t - y * s, z * y * t + x * s, c + z * z * t),
     )
 
 
@@ -39,30 +50,41 @@ def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
     Through the unit quaternion by Shepperd's method (the largest of w, x, y, z first),
     which stays accurate near pi where the trace formula loses the axis.
     """
-    m = matrix
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    candidates = (trace, m[0, 0], m[1, 1], m[2, 2])
-    largest = max(range(4), key=candidates.__getitem__)
-    if largest == 0:
+    return np.array(rows_to_rotvec(*np.asarray(matrix, dtype=np.float64).tolist()))
+
+
+def rows_to_rotvec(
+    row0: Sequence[float], row1: Sequence[float], row2: Sequence[float]
+) -> tuple[float, float, float]:
+    """:func:`matrix_to_rotvec` of the matrix with these rows, on Python floats.
+
+    The live path's form: the caller already holds the rows as floats, and scalar maths
+    on nine numbers costs less than indexing a numpy array nine times.
+    """
+    m00, m01, m02 = row0
+    m10, m11, m12 = row1
+    m20, m21, m22 = row2
+    trace = m00 + m11 + m22
+    if trace >= m00 and trace >= m11 and trace >= m22:
         r = math.sqrt(1.0 + trace) * 2.0
-        w, x = 0.25 * r, (m[2, 1] - m[1, 2]) / r
-        y, z = (m[0, 2] - m[2, 0]) / r, (m[1, 0] - m[0, 1]) / r
-    elif largest == 1:
-        r = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
-        w, x = (m[2, 1] - m[1, 2]) / r, 0.25 * r
-        y, z = (m[0, 1] + m[1, 0]) / r, (m[0, 2] + m[2, 0]) / r
-    elif largest == 2:
-        r = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
-        w, x = (m[0, 2] - m[2, 0]) / r, (m[0, 1] + m[1, 0]) / r
-        y, z = 0.25 * r, (m[1, 2] + m[2, 1]) / r
+        w, x = 0.25 * r, (m21 - m12) / r
+        y, z = (m02 - m20) / r, (m10 - m01) / r
+    elif m00 >= m11 and m00 >= m22:
+        r = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        w, x = (m21 - m12) / r, 0.25 * r
+        y, z = (m01 + m10) / r, (m02 + m20) / r
+    elif m11 >= m22:
+        r = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        w, x = (m02 - m20) / r, (m01 + m10) / r
+        y, z = 0.25 * r, (m12 + m21) / r
     else:
-        r = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
-        w, x = (m[1, 0] - m[0, 1]) / r, (m[0, 2] + m[2, 0]) / r
-        y, z = (m[1, 2] + m[2, 1]) / r, 0.25 * r
+        r = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        w, x = (m10 - m01) / r, (m02 + m20) / r
+        y, z = (m12 + m21) / r, 0.25 * r
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
     sin_half = math.sqrt(x * x + y * y + z * z)
     if sin_half < 1e-12:
-        return np.zeros(3)
-    angle = 2.0 * math.atan2(sin_half, w)
-    return np.array([x, y, z]) * (angle / sin_half)
+        return 0.0, 0.0, 0.0
+    scale = 2.0 * math.atan2(sin_half, w) / sin_half
+    return x * scale, y * scale, z * scale

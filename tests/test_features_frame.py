@@ -81,3 +81,127 @@ def test_responder_single_frame_path_answers_as_the_batch_path():
         a, b = fast.push(frame), reference.push(frame)
         np.testing.assert_allclose(a.skeleton, b.skeleton, rtol=0, atol=1e-9)
         np.testing.assert_allclose(a.posture, b.posture, rtol=0, atol=1e-9)
+
+
+def _real_skeletons(data, dataset, interaction, count=6):
+    from interaction.datasets import load_dataset
+
+    recordings = load_dataset(data, interaction, [dataset])[:count]
+    return [r.actor for r in recordings] + [r.reactor for r in recordings]
+
+
+@pytest.mark.parametrize(("dataset", "interaction"), [("sbu", "punching"), ("k3hi", "kicking")])
+def test_frame_path_equals_the_batch_path_on_real_recordings(shared_data, dataset, interaction):
+    sequences = _real_skeletons(shared_data, dataset, interaction)
+    encoder = AngleFeatures().fit(sequences)
+    for sequence in sequences:
+        batch = encoder.encode(sequence)
+        single = np.array([encoder.encode_frame(frame) for frame in to_body_frame(sequence)])
+        np.testing.assert_allclose(single, batch, rtol=0, atol=1e-9)
+        decoded = np.array([encoder.decode_frame(row) for row in batch])
+        np.testing.assert_allclose(decoded, encoder.decode(batch), rtol=0, atol=1e-9)
+
+
+def _with_bone(skeleton, child, direction, length):
+    """``skeleton`` with joint ``child`` moved to ``length`` metres along ``direction``
+    from its parent, and the child's own descendants carried along."""
+    from interaction.layouts import HUMAN_BONES, HUMAN_INDEX
+
+    out = np.array(skeleton)
+    parent = next(HUMAN_INDEX[a] for a, c in HUMAN_BONES if HUMAN_INDEX[c] == child)
+    shift = out[parent] + length * np.asarray(direction) / np.linalg.norm(direction) - out[child]
+    moved = {child}
+    for a, c in HUMAN_BONES:  # parents before children
+        if HUMAN_INDEX[a] in moved:
+            moved.add(HUMAN_INDEX[c])
+    out[sorted(moved)] += shift
+    return out
+
+
+def test_frame_path_equals_the_batch_path_at_singular_swings():
+    """Bones exactly on their rest direction (0/0 guard), upper arms and thighs near a
+    swing of pi (straight up: the distal turn's axis is ill-defined there) and forearms
+    nearly folded back."""
+    from human_skeletons import STANDING
+
+    from interaction.layouts import HUMAN_INDEX
+
+    j = HUMAN_INDEX
+    at_rest = _with_bone(STANDING, j["l_hip"], [1.0, -2.0, 0.0], 0.22)
+    at_rest = _with_bone(at_rest, j["r_hip"], [-1.0, -2.0, 0.0], 0.22)
+    for child in ("l_elbow", "r_elbow", "l_knee", "r_knee"):
+        at_rest = _with_bone(at_rest, j[child], [0.0, -1.0, 0.0], 0.3)
+    for child in ("l_hand", "r_hand", "l_foot", "r_foot"):
+        at_rest = _with_bone(at_rest, j[child], [0.0, -1.0, 0.0], 0.25)
+    at_rest = _with_bone(at_rest, j["head"], [0.0, 1.0, 0.0], 0.2)
+    frames = [at_rest]
+    for tilt in (1e-2, 1e-5, 1e-7):
+        raised = _with_bone(at_rest, j["l_elbow"], [tilt, 1.0, 0.3 * tilt], 0.3)
+        raised = _with_bone(raised, j["l_hand"], [0.0, 0.5, 1.0], 0.25)
+        raised = _with_bone(raised, j["r_knee"], [-tilt, 1.0, -tilt], 0.4)
+        raised = _with_bone(raised, j["r_foot"], [1.0, 0.0, 0.2], 0.4)
+        frames.append(raised)
+    # A swing's plane axis carries rounding / sin(pi - swing) from either path: a limb
+    # folded back to within 1e-5 rad (which no elbow reaches) still agrees to 1e-9.
+    for tilt in (1e-2, 1e-5):
+        folded = _with_bone(at_rest, j["r_elbow"], [0.0, 0.0, 1.0], 0.3)
+        folded = _with_bone(folded, j["r_hand"], [tilt, 0.0, -1.0], 0.25)
+        frames.append(folded)
+    sequence = np.array(frames)
+    encoder = AngleFeatures().fit([sequence])
+    batch = encoder.encode(sequence)
+    single = np.array([encoder.encode_frame(frame) for frame in to_body_frame(sequence)])
+    np.testing.assert_allclose(single, batch, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(single[0, 3:], 0.0, atol=1e-15)  # every bone at rest
+    decoded = np.array([encoder.decode_frame(row) for row in batch])
+    np.testing.assert_allclose(decoded, encoder.decode(batch), rtol=0, atol=1e-9)
+
+
+def test_decode_frame_equals_the_batch_path_on_any_angles():
+    """Back-projected postures are not encodings of a skeleton: swings beyond pi, exact
+    zeros and swings below the 1e-12 guard must decode as the batch path does."""
+    clean, _ = _skeletons()
+    encoder = AngleFeatures().fit([clean])
+    rng = np.random.default_rng(7)
+    features = rng.normal(scale=2.0, size=(300, encoder.dim))
+    features[::3, 3:9] = 0.0
+    features[1::3, 9:15] = 1e-13 * rng.normal(size=(100, 6))
+    features[2::3, :3] = 1e-9 * rng.normal(size=(100, 3))  # the root's series branch
+    decoded = np.array([encoder.decode_frame(row) for row in features])
+    np.testing.assert_allclose(decoded, encoder.decode(features), rtol=0, atol=1e-9)
+
+
+def test_decode_frame_follows_new_bone_lengths():
+    clean, turned = _skeletons()
+    encoder = AngleFeatures().fit([clean])
+    row = encoder.encode(clean[:1])
+    first = encoder.decode_frame(row[0])
+    encoder.fit([turned])  # other bodies, other lengths
+    np.testing.assert_allclose(encoder.decode_frame(row[0]), encoder.decode(row)[0], atol=1e-9)
+    encoder.lengths = 2.0 * encoder.lengths  # a caller replacing the attribute itself
+    np.testing.assert_allclose(encoder.decode_frame(row[0]), encoder.decode(row)[0], atol=1e-9)
+    assert not np.allclose(encoder.decode_frame(row[0]), first)
+
+
+def test_frame_path_names_a_zero_length_bone_and_a_parallel_spine():
+    from human_skeletons import STANDING
+
+    from interaction.layouts import HUMAN_INDEX
+
+    encoder = AngleFeatures().fit([STANDING[None]])
+    broken = to_body_frame(STANDING)
+    broken[HUMAN_INDEX["l_hand"]] = broken[HUMAN_INDEX["l_elbow"]]
+    with pytest.raises(FeatureError, match="zero-length bone"):
+        encoder.encode_frame(broken)
+    flat = to_body_frame(STANDING)
+    flat[HUMAN_INDEX["neck"]] = flat[HUMAN_INDEX["torso"]] + [0.3, 0.0, 0.0]
+    with pytest.raises(FeatureError, match="spine is parallel"):
+        encoder.encode_frame(flat)
+
+
+def test_batch_decode_takes_read_only_features():
+    clean, _ = _skeletons()
+    encoder = AngleFeatures().fit([clean])
+    features = encoder.encode(clean[:3])
+    features.setflags(write=False)  # as a Response's features are
+    np.testing.assert_allclose(encoder.decode(features), to_body_frame(clean[:3]), atol=0.05)
