@@ -11,6 +11,8 @@ sequence still shows up as a change of posture. Axes: +x the person's initial le
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from interaction.exceptions import FeatureError
@@ -23,13 +25,16 @@ _TORSO = HUMAN_INDEX["torso"]
 _LEFT = [HUMAN_INDEX["l_shoulder"], HUMAN_INDEX["l_hip"]]
 _RIGHT = [HUMAN_INDEX["r_shoulder"], HUMAN_INDEX["r_hip"]]
 _MIN_WIDTH_M = 1e-3
+_LEFT_RIGHT_LINE = np.zeros(len(HUMAN_JOINTS))
+_LEFT_RIGHT_LINE[_LEFT], _LEFT_RIGHT_LINE[_RIGHT] = 1.0, -1.0
+"""Skeleton (15, 3) -> its left-right line: left shoulder + left hip - the right ones."""
 
 
 def _check(positions: np.ndarray, what: str) -> np.ndarray:
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim < 2 or p.shape[-2:] != (len(HUMAN_JOINTS), 3):
         raise FeatureError(f"{what} must have shape (..., {len(HUMAN_JOINTS)}, 3), got {p.shape}")
-    if not np.all(np.isfinite(p)):
+    if not np.isfinite(p).all():
         raise FeatureError(f"{what} holds NaN or infinite positions")
     return p
 
@@ -50,19 +55,18 @@ def heading_angle(skeleton: np.ndarray) -> float:
     p = _check(skeleton, "skeleton")
     if p.ndim != 2:
         raise FeatureError(f"heading_angle takes one frame (15, 3), got {p.shape}")
-    line = p[_LEFT].sum(axis=0) - p[_RIGHT].sum(axis=0)
-    x, z = line[0], line[2]
-    if np.hypot(x, z) < _MIN_WIDTH_M:
+    x, _, z = (_LEFT_RIGHT_LINE @ p).tolist()
+    if math.hypot(x, z) < _MIN_WIDTH_M:
         raise FeatureError(
             "skeleton's left-right line (shoulders + hips) has no horizontal extent; "
             "cannot define a body frame"
         )
-    return float(np.arctan2(z, x))
+    return math.atan2(z, x)
 
 
 def rotation_about_vertical(theta: float) -> np.ndarray:
     """Rotation matrix (3, 3) by ``theta`` rad about +y (right-handed)."""
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 

@@ -1,0 +1,132 @@
+"""Benchmark of the live responder's cost per frame on real data (SBU, K3HI).
+
+For SBU and K3HI punching and kicking, split as in ``bench/interaction.py`` (train on one
+split; the test split holds recordings of participants not seen in training), one FNN is
+fitted per feature kind (a few trainlm epochs: the cost does not depend on the weights).
+Every test frame is then pushed one at a time, ``time.perf_counter`` around each push,
+and per case the report gives the median and p99 in microseconds (target p99 <= 200 us)
+of:
+
+* ``angles.single_frame``: angle features (the paper's), the single-frame encode path;
+* ``angles.batch_path``: the same model through the encoders' batch methods (the
+  reference path, the baseline), pushed alternately with the single-frame responder,
+  recording by recording, so both see the same machine load;
+* ``angles.single_frame_with_skeleton``: push plus reading the reactor's skeleton (what
+  a virtual character needs; robot mode sends the features and skips the decode);
+* ``positions``: position features (one path only).
+
+Prints one JSON document, with the load average before and after: the timings depend
+on what else runs on the machine. ``--repeats`` passes over the test frames per path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.interaction import DEFAULT_DATA, split  # noqa: E402
+from interaction.datasets import load_dataset  # noqa: E402
+from interaction.model import ModelConfig, fit_interaction_model  # noqa: E402
+from interaction.responder import Responder  # noqa: E402
+
+CASES = ("sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking")
+
+
+def _push_costs(responder: Responder, actor: np.ndarray, skeleton: bool) -> list[float]:
+    """Seconds per push over one recording, from a reset responder."""
+    responder.reset()
+    costs = []
+    for frame in actor:
+        start = time.perf_counter()
+        response = responder.push(frame)
+        if skeleton:
+            response.skeleton  # noqa: B018 - the lazy decode is what is measured
+        costs.append(time.perf_counter() - start)
+    return costs
+
+
+def _summary(costs: list[float]) -> dict[str, float]:
+    us = 1e6 * np.array(costs)
+    return {
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+        "pushes": int(us.size),
+    }
+
+
+def measure(paths: dict[str, tuple[Responder, bool]], test, repeats: int) -> dict[str, dict]:
+    """Per named (responder, read skeleton) path: cost summary, paths interleaved."""
+    costs: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(repeats):
+        for recording in test:
+            for name, (responder, skeleton) in paths.items():
+                costs[name] += _push_costs(responder, recording.actor, skeleton)
+    return {name: _summary(values) for name, values in costs.items()}
+
+
+def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
+    dataset, interaction = case.split("/")
+    train, test, how = split(load_dataset(data, interaction, [dataset]))
+    base = ModelConfig(net="fnn", epochs=2)
+    angles = fit_interaction_model(
+        train, replace(base, actor_features="angles", reactor_features="angles")
+    )
+    positions = fit_interaction_model(train, base)
+    timed = measure(
+        {
+            "single_frame": (Responder(angles), False),
+            "batch_path": (Responder(angles, single_frame=False), False),
+            "single_frame_with_skeleton": (Responder(angles), True),
+            "positions": (Responder(positions), False),
+        },
+        test,
+        repeats,
+    )
+    single, batch = timed["single_frame"], timed["batch_path"]
+    return {
+        "split": how,
+        "test_recordings": len(test),
+        "dims": {"actor": angles.actor_space.dim, "reactor": angles.reactor_space.dim},
+        "history": angles.mapping.history,
+        "angles": {
+            "single_frame": single,
+            "batch_path": batch,
+            "single_frame_with_skeleton": timed["single_frame_with_skeleton"],
+            "median_ratio": single["median_us"] / batch["median_us"],
+            "p99_ratio": single["p99_us"] / batch["p99_us"],
+            "p99_target_met": single["p99_us"] <= 200.0,
+        },
+        "positions": timed["positions"],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--data", type=pathlib.Path, default=DEFAULT_DATA)
+    parser.add_argument("--cases", nargs="+", default=list(CASES), help="e.g. sbu/punching")
+    parser.add_argument("--repeats", type=int, default=3, help="passes over the test frames")
+    args = parser.parse_args(argv)
+    if not (args.data / "MANIFEST.tsv").is_file():
+        print(json.dumps({"error": f"no dataset folder with MANIFEST.tsv at {args.data}"}))
+        return 2
+    report = {"cpus": os.cpu_count(), "load_average_before": list(os.getloadavg())}
+    report["repeats"] = args.repeats
+    report["cases"] = {case: run_case(args.data, case, args.repeats) for case in args.cases}
+    report["load_average_after"] = list(os.getloadavg())
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
