@@ -59,8 +59,18 @@ FORMAT_NAME = "nao-duet-interaction-model"
 FORMAT_VERSION = 1
 """Version of the model file layout; :func:`load_model` refuses anything newer."""
 
-SHORTCUTS = ("ridge", "none")
-"""Linear shortcuts of the mapping net: the ridge solution, or none (the paper's net)."""
+SHORTCUTS = ("blend", "ridge", "none")
+"""How the mapping net is combined with the linear (ridge) map: a blend chosen on held-out
+people, a residual on top of it, or not at all (the paper's plain net)."""
+
+RIDGE_PENALTIES = ("grouped", "gcv")
+"""How the linear map's ridge penalty is chosen: leaving people out, or single frames (GCV)."""
+
+VALIDATION_SPLITS = ("participants", "recordings")
+"""What the validation split holds out: whole participants, or whole recordings."""
+
+BLEND_GRID = tuple(float(v) for v in np.round(np.linspace(0.0, 1.0, 21), 10))
+"""Net shares tried for the ``blend`` shortcut (the linear map gets the rest)."""
 
 TRAINERS = ("lm", "br", "adam")
 """Trainers: ``lm`` (trainlm), ``br`` (trainbr), ``adam``."""
@@ -107,18 +117,38 @@ class ModelConfig:
             ``"symmetric"`` (``-max|z| .. max|z|`` to [-1, 1], so the mean posture, the
             origin of a PCA space, stays at 0 where weight decay pulls the output).
         seed: Seed of the weight initialisation and the validation split.
-        shortcut: ``"ridge"``: a fixed linear shortcut from the scaled window to
+        shortcut: ``"blend"`` (default): the paper's net, trained as usual on the
+            training part, and the ridge map (``ridge_penalty``), mixed as
+            ``s * net + (1 - s) * ridge`` with the net's share ``s`` (0 to 1, steps of
+            0.05) chosen by the least posture error on the validation part (held-out
+            people, see ``validation``; the ridge map refitted on the training part for
+            that choice). On clean data the net wins (s = 1: the paper's net); on the
+            real recordings, where a small net does not generalise to new people, the
+            blend falls back towards the linear map instead of below it. Stored as the
+            net's output layer scaled by ``s`` plus a shortcut of ``1 - s`` times the
+            ridge map refitted on all training recordings. Without validation data
+            (fewer than two recordings) ``s = 1``. trainbr itself still ignores the
+            validation part (MATLAB's semantics): only the share is chosen on it.
+            ``"ridge"``: a fixed linear shortcut from the scaled window to
             the scaled output, the ridge solution on all training recordings (penalty
-            by generalised cross-validation; leaving whole recordings out instead was
-            measured worse on unseen participants); the net learns the residual,
+            by ``ridge_penalty``); the net learns the residual,
             its output weights starting at zero (trainlm, Adam), so training starts from
             the linear map and trainlm's best-validation selection can only keep or
             improve it on validation; trainbr starts from the usual small random output
-            weights and its weight prior pulls the net towards the linear map. ``"none"``: the
-            paper's plain net. None (default) = ``"ridge"`` for trainlm and Adam,
-            ``"none"`` for trainbr (measured: with the shortcut trainbr's alpha grows
-            without bound on the clean synthetic set and crushes the net, and on real data
-            it did not help; see bench/interaction.py).
+            weights and its weight prior pulls the net towards the linear map (measured:
+            with this residual shortcut trainbr's alpha grows without bound on the clean
+            synthetic set and crushes the net). ``"none"``: the paper's plain net.
+            None (default) = ``"blend"``.
+        ridge_penalty: ``"grouped"`` (default): the linear map's penalty by
+            cross-validation leaving one participant out at a time (every recording with
+            that person; whole recordings where the data name no people), as the
+            benchmark tests on people never seen; ``"gcv"``: generalised
+            cross-validation (leave one frame out).
+        validation: ``"participants"`` (default): the validation split holds out whole
+            participants, drawn at random until at least ``val_fraction`` of the
+            recordings are held out (whole recordings when the data name no people, or
+            when every recording has the same person); ``"recordings"``: random whole
+            recordings.
     """
 
     net: str = "fnn"
@@ -139,6 +169,8 @@ class ModelConfig:
     scaling: str = "minmax"
     seed: int = 0
     shortcut: str | None = None
+    ridge_penalty: str = "grouped"
+    validation: str = "participants"
 
     def __post_init__(self) -> None:
         problems = []
@@ -159,6 +191,15 @@ class ModelConfig:
         if self.shortcut is not None and self.shortcut not in SHORTCUTS:
             problems.append(
                 f"shortcut must be one of {', '.join(SHORTCUTS)}, got {self.shortcut!r}"
+            )
+        if self.ridge_penalty not in RIDGE_PENALTIES:
+            problems.append(
+                f"ridge_penalty must be one of {', '.join(RIDGE_PENALTIES)}, "
+                f"got {self.ridge_penalty!r}"
+            )
+        if self.validation not in VALIDATION_SPLITS:
+            problems.append(
+                f"validation must be one of {', '.join(VALIDATION_SPLITS)}, got {self.validation!r}"
             )
         if not 0.0 < self.variance <= 1.0:
             problems.append(f"variance must be in (0, 1], got {self.variance}")
@@ -181,9 +222,7 @@ class ModelConfig:
     @property
     def resolved_shortcut(self) -> str:
         """The linear shortcut actually used."""
-        if self.shortcut is not None:
-            return self.shortcut
-        return "none" if self.resolved_trainer == "br" else "ridge"
+        return self.shortcut if self.shortcut is not None else "blend"
 
     def to_json(self) -> dict[str, Any]:
         """JSON-safe dict (infinite time limit as None)."""
@@ -457,6 +496,99 @@ def _split_validation(n: int, fraction: float, seed: int) -> tuple[list[int], li
     return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
 
 
+def _people(recordings: Sequence[Recording]) -> list[str] | None:
+    """The participants named across the recordings; None unless every one names them."""
+    if not recordings or any(not r.participants for r in recordings):
+        return None
+    return sorted({p for r in recordings for p in r.participants})
+
+
+def _split_by_participant(
+    recordings: Sequence[Recording], fraction: float, seed: int
+) -> tuple[list[int], list[int]]:
+    """Hold out whole participants (every recording with them), drawn in a seeded order
+    until at least ``fraction`` of the recordings are held out; whole recordings (as
+    :func:`_split_validation`) when the recordings name no people or holding out one
+    person would leave nothing to train on."""
+    n = len(recordings)
+    people = _people(recordings)
+    if n < 2 or fraction <= 0 or people is None or len(people) < 2:
+        return _split_validation(n, fraction, seed)
+    held: set[str] = set()
+    val: list[int] = []
+    for person in np.random.default_rng(seed).permutation(people):
+        held.add(str(person))
+        val = [i for i, r in enumerate(recordings) if held & set(r.participants)]
+        if len(val) >= fraction * n:
+            break
+    if not val or len(val) >= n:
+        return _split_validation(n, fraction, seed)
+    return [i for i in range(n) if i not in val], val
+
+
+def holdout_folds(recordings: Sequence[Recording]) -> list[list[int]]:
+    """Cross-validation folds of recording indices, held out the way the benchmark tests.
+
+    One fold per participant (every recording with that person), or one per recording
+    where the recordings do not all name their people (or the same people are in every
+    one). Folds that would hold out everything are dropped.
+    """
+    n = len(recordings)
+    people = _people(recordings) or []
+    folds = [[i for i, r in enumerate(recordings) if p in r.participants] for p in people]
+    folds = [f for f in folds if 0 < len(f) < n]
+    if not folds:  # nobody named, or the same people everywhere: leave recordings out
+        return [[i] for i in range(n)] if n >= 2 else []
+    return folds
+
+
+def _row_masks(lengths: Sequence[int], folds: Sequence[Sequence[int]]) -> list[np.ndarray]:
+    """Recording folds as boolean masks over the concatenated rows."""
+    owner = np.repeat(np.arange(len(lengths)), lengths)
+    return [np.isin(owner, fold) for fold in folds]
+
+
+def _fit_ridge(
+    x: Sequence[np.ndarray],
+    y: Sequence[np.ndarray],
+    recordings: Sequence[Recording],
+    penalty: str,
+    alpha: float | None = None,
+) -> RidgeMap:
+    """The ridge map from scaled windows to scaled postures over these recordings."""
+    folds = None
+    if alpha is None and penalty == "grouped":
+        folds = _row_masks([len(t) for t in x], holdout_folds(recordings))
+    return RidgeMap.fit(np.concatenate(x), np.concatenate(y), alpha, folds=folds)
+
+
+def _blend_share(
+    mapping: Mapping,
+    ridge: RidgeMap,
+    actor_postures: Sequence[np.ndarray],
+    windows: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray],
+    out_scaling: MinMaxScaling,
+) -> tuple[float, dict[str, float]]:
+    """The net's share ``s`` in ``s * net + (1 - s) * ridge`` with the least error.
+
+    Errors are mean squared distances in the reactor's posture space (unscaled, so they
+    follow the posture error, not each axis's [-1, 1] scaling); ties go to the net.
+
+    Returns:
+        The share and the validation errors of the net, the linear map and the blend.
+    """
+    net = np.concatenate([mapping.predict(z) for z in actor_postures])
+    linear = out_scaling.invert(ridge.predict(np.concatenate(windows)))
+    truth = np.concatenate(targets)
+    errors = {
+        s: float(np.mean(np.sum((s * net + (1 - s) * linear - truth) ** 2, axis=1)))
+        for s in BLEND_GRID
+    }
+    share = min(errors, key=lambda s: (errors[s], -s))
+    return share, {"net": errors[1.0], "linear": errors[0.0], "blend": errors[share]}
+
+
 def _versions() -> dict[str, str]:
     import scipy
 
@@ -548,15 +680,22 @@ def fit_interaction_model(
     x = [in_scaling.apply(w) for w in windows]
     y = [out_scaling.apply(t) for t in targets]
     trainer = cfg.resolved_trainer
+    shortcut_kind = cfg.resolved_shortcut
     # trainbr does not use validation data (MATLAB disables it); the others stop on it.
-    fraction = 0.0 if trainer == "br" else cfg.val_fraction
-    train_idx, val_idx = _split_validation(len(recs), fraction, cfg.seed)
+    # The blend's share is chosen on held-out data whatever the trainer.
+    fraction = 0.0 if trainer == "br" and shortcut_kind != "blend" else cfg.val_fraction
+    if cfg.validation == "participants":
+        train_idx, val_idx = _split_by_participant(recs, fraction, cfg.seed)
+    else:
+        train_idx, val_idx = _split_validation(len(recs), fraction, cfg.seed)
     net = build_net(cfg.net, x[0].shape[1], cfg.hidden, y[0].shape[1], cfg.seed)
     shortcut: dict[str, np.ndarray] = {}
-    if cfg.resolved_shortcut == "ridge":
-        # On every training recording: the closed form needs no validation data (its
-        # penalty is chosen by generalised cross-validation).
-        ridge = RidgeMap.fit(np.concatenate(x), np.concatenate(y))
+    ridge = None
+    if shortcut_kind in ("ridge", "blend"):
+        # On every training recording: the closed form needs no validation split (its
+        # penalty is chosen by cross-validation).
+        ridge = _fit_ridge(x, y, recs, cfg.ridge_penalty)
+    if shortcut_kind == "ridge":
         shortcut = {"shortcut.weight": ridge.weights.T, "shortcut.bias": ridge.bias}
         # The net learns what the linear map leaves.
         y = [t - ridge.predict(w) for w, t in zip(x, y, strict=True)]
@@ -576,7 +715,37 @@ def fit_interaction_model(
     )
     result = _train(trainer, problem, cfg, progress)
     set_flat_weights(net, result.weights)
-    mapping = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net) | shortcut)
+    blend: dict[str, Any] = {}
+    if shortcut_kind == "blend":
+        share, blend_errors = 1.0, {}
+        if val_idx:
+            plain = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net))
+            part = _fit_ridge(
+                [x[i] for i in train_idx],
+                [y[i] for i in train_idx],
+                [recs[i] for i in train_idx],
+                cfg.ridge_penalty,
+                alpha=ridge.alpha,
+            )
+            share, blend_errors = _blend_share(
+                plain,
+                part,
+                [actor_space.project(actor_feats[i]) for i in val_idx],
+                [x[i] for i in val_idx],
+                [targets[i] for i in val_idx],
+                out_scaling,
+            )
+        arrays = net_arrays(net)
+        arrays["output.weight"] = share * arrays["output.weight"]
+        arrays["output.bias"] = share * arrays["output.bias"]
+        shortcut = {
+            "shortcut.weight": (1.0 - share) * ridge.weights.T,
+            "shortcut.bias": (1.0 - share) * ridge.bias,
+        }
+        blend = {"net_share": share, "validation_mse": blend_errors}
+        mapping = Mapping(cfg.net, history, in_scaling, out_scaling, arrays | shortcut)
+    else:
+        mapping = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net) | shortcut)
     metadata = {
         "joints": list(HUMAN_JOINTS),
         "fps": cfg.fps,
@@ -592,7 +761,9 @@ def fit_interaction_model(
             "reactor": reactor_space.variance_retained,
         },
         "trainer": trainer,
-        "shortcut": cfg.resolved_shortcut,
+        "shortcut": shortcut_kind,
+        "ridge_alpha": None if ridge is None else ridge.alpha,
+        "blend": blend or None,
         "training": {
             "stop_reason": result.stop_reason,
             "epochs": result.epochs,

@@ -6,6 +6,7 @@ shortcut of a mapping net (:func:`interaction.model.fit_interaction_model`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,7 @@ class RidgeMap:
         y: np.ndarray,
         alpha: float | None = None,
         groups: np.ndarray | None = None,
+        folds: Sequence[np.ndarray] | None = None,
     ) -> RidgeMap:
         """Fit on inputs (N, D_in) and targets (N, D_out).
 
@@ -57,6 +59,11 @@ class RidgeMap:
                 a frame came from. Neighbouring frames are near copies of each other, so
                 leaving single frames out (GCV) undervalues the penalty; leaving whole
                 groups out measures how the map does on data it has not seen.
+            folds: Optional held-out row masks, each (N,) bool, for cross-validation
+                folds that labels cannot express (a recording belongs to two people, and
+                leaving a person out removes every recording with them). With alpha
+                None, the :data:`GROUPED_GRID` penalty with the least held-out squared
+                error over these folds is used; takes precedence over ``groups``.
 
         Raises:
             InteractionError: Shapes disagree, no samples, or a negative penalty.
@@ -77,6 +84,13 @@ class RidgeMap:
         def solve(a: float) -> np.ndarray:
             return vt.T @ ((s / (s * s + a))[:, None] * uty)
 
+        if alpha is None and folds is not None:
+            masks = [np.asarray(f, dtype=bool) for f in folds]
+            if any(m.shape != (n,) for m in masks):
+                raise InteractionError(f"ridge folds must be boolean masks of shape ({n},)")
+            masks = [m for m in masks if 0 < m.sum() < n - 1]
+            if masks:
+                alpha = _folds_cv_alpha(x, y, masks)
         if alpha is None and groups is not None:
             labels = np.asarray(groups)
             if labels.shape != (n,):
@@ -104,9 +118,13 @@ def _grouped_cv_alpha(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> float
     """The :data:`GROUPED_GRID` penalty with the least held-out squared error."""
     unique, codes = np.unique(groups, return_inverse=True)
     fold_of = codes % min(MAX_FOLDS, unique.size)
+    return _folds_cv_alpha(x, y, [fold_of == fold for fold in np.unique(fold_of)])
+
+
+def _folds_cv_alpha(x: np.ndarray, y: np.ndarray, folds: Sequence[np.ndarray]) -> float:
+    """The :data:`GROUPED_GRID` penalty with the least squared error summed over folds."""
     errors = np.zeros(len(GROUPED_GRID))
-    for fold in np.unique(fold_of):
-        held = fold_of == fold
+    for held in folds:
         xt, yt = x[~held], y[~held]
         x_mean, y_mean = xt.mean(axis=0), yt.mean(axis=0)
         u, s, vt = np.linalg.svd(xt - x_mean, full_matrices=False)

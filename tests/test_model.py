@@ -40,10 +40,18 @@ def test_fit_records_what_trained_it(model, recordings):
     assert meta["trainer"] == ("lm" if model.config.net == "fnn" else "br")
     assert meta["versions"]["torch"]
     assert meta["training"]["epochs"] <= 15
-    if model.config.net == "fnn":
-        assert meta["validation_recordings"]  # trainlm's early stopping has data
-    else:
-        assert meta["validation_recordings"] == []  # trainbr does not validate
+    # trainlm stops early on the held-out part, and the default blend picks its share
+    # there (trainbr itself never looks at it).
+    assert meta["validation_recordings"]
+    assert set(meta["validation_recordings"]).isdisjoint(
+        set(meta["training_recordings"]) - set(meta["validation_recordings"])
+    )
+    assert meta["shortcut"] == "blend" and 0.0 <= meta["blend"]["net_share"] <= 1.0
+    plain = fit_interaction_model(
+        recordings, ModelConfig(net=model.config.net, epochs=3, shortcut="none")
+    )
+    if model.config.net == "rnn":
+        assert plain.metadata["validation_recordings"] == []  # trainbr does not validate
 
 
 def test_prediction_shapes(model, recordings):

@@ -19,19 +19,20 @@ def recordings():
     return sparring_set("punching", heights=(1.1, 1.4, 1.7), speeds=(1.0, 1.25))
 
 
-def test_default_shortcut_is_ridge_for_trainlm_and_none_for_trainbr(recordings):
-    assert ModelConfig(net="fnn").resolved_shortcut == "ridge"
-    assert ModelConfig(net="rnn").resolved_shortcut == "none"
+def test_default_shortcut_is_the_blend_for_both_nets(recordings):
+    assert ModelConfig(net="fnn").resolved_shortcut == "blend"
+    assert ModelConfig(net="rnn").resolved_shortcut == "blend"
     assert ModelConfig(net="rnn", shortcut="ridge").resolved_shortcut == "ridge"
     assert ModelConfig(net="fnn", shortcut="none").resolved_shortcut == "none"
-    with pytest.raises(InteractionError, match="shortcut must be one of ridge, none"):
+    with pytest.raises(InteractionError, match="shortcut must be one of blend, ridge, none"):
         ModelConfig(shortcut="cascade")
     plain = fit_interaction_model(recordings, ModelConfig(shortcut="none", epochs=2))
     assert plain.metadata["shortcut"] == "none" and not plain.mapping.has_shortcut
 
 
 def test_untrained_net_with_shortcut_is_the_ridge_map(recordings):
-    model = fit_interaction_model(recordings, ModelConfig(net="fnn", epochs=0, history=3))
+    config = ModelConfig(net="fnn", epochs=0, history=3, shortcut="ridge", ridge_penalty="gcv")
+    model = fit_interaction_model(recordings, config)
     assert model.metadata["shortcut"] == "ridge" and model.mapping.has_shortcut
     # The ridge map computed here from the model's spaces and scalings, independently.
     postures = [model.actor_postures(r.actor) for r in recordings]
@@ -47,7 +48,9 @@ def test_untrained_net_with_shortcut_is_the_ridge_map(recordings):
 
 
 def test_trainlm_keeps_the_best_validation_so_never_ends_worse_than_its_ridge_start(recordings):
-    model = fit_interaction_model(recordings, ModelConfig(net="fnn", epochs=30, seed=1))
+    model = fit_interaction_model(
+        recordings, ModelConfig(net="fnn", epochs=30, seed=1, shortcut="ridge")
+    )
     record = model.metadata["training"]["record"]
     start, best = record[0]["vperf"], record[model.metadata["training"]["best_epoch"]]["vperf"]
     assert start is not None and best <= start
@@ -102,7 +105,7 @@ def test_shortcut_survives_save_and_load(recordings, tmp_path):
     model = fit_interaction_model(recordings, ModelConfig(net="fnn", epochs=3))
     model.save(tmp_path / "m")
     loaded = load_model(tmp_path / "m")
-    assert loaded.mapping.has_shortcut and loaded.config.resolved_shortcut == "ridge"
+    assert loaded.mapping.has_shortcut and loaded.config.resolved_shortcut == "blend"
     actor = recordings[0].actor
     np.testing.assert_array_equal(loaded.predict_sequence(actor), model.predict_sequence(actor))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -101,9 +102,19 @@ def test_missing_output_folder_is_named(tmp_path, capsys):
 
 def test_shortcut_default_and_the_papers_plain_net(tmp_path, capsys):
     _, default = _train(tmp_path, "default", "--model", "fnn", "--epochs", "3")
-    assert "shortcut ridge" in capsys.readouterr().out
+    assert "shortcut blend" in capsys.readouterr().out
     _, plain = _train(tmp_path, "plain", "--model", "fnn", "--epochs", "3", "--shortcut", "none")
     assert "shortcut none" in capsys.readouterr().out
     assert load_model(default).mapping.has_shortcut
     assert not load_model(plain).mapping.has_shortcut
     assert json.loads((tmp_path / "plain.json").read_text())["metadata"]["shortcut"] == "none"
+
+
+def test_shortcut_choices_are_the_models():
+    from interaction.model import SHORTCUTS
+    from launch.commands import train
+
+    parser = argparse.ArgumentParser()
+    train.add_arguments(parser)
+    action = next(a for a in parser._actions if a.dest == "shortcut")
+    assert tuple(action.choices) == SHORTCUTS

@@ -49,9 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variance", type=float, default=0.9, help="PCA variance kept")
     parser.add_argument(
         "--shortcut",
-        choices=("ridge", "none"),
-        help="linear ridge shortcut under the net (default: ridge for lm/adam, none for br; "
-        "none = the paper's plain net)",
+        choices=("blend", "ridge", "none"),  # interaction.model.SHORTCUTS (lazy import)
+        help="how the net meets the linear (ridge) map: blend (default; the net's share "
+        "chosen on held-out participants), ridge (the net learns its residual), none (the "
+        "paper's plain net)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and split")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

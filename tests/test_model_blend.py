@@ -1,0 +1,150 @@
+"""The default blend of the net with the linear map, and validation by held-out people."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from interaction.exceptions import InteractionError
+from interaction.mapping import Mapping
+from interaction.model import (
+    BLEND_GRID,
+    ModelConfig,
+    _split_by_participant,
+    fit_interaction_model,
+    holdout_folds,
+)
+from interaction.ridge import GROUPED_GRID, RidgeMap
+from interaction.synthetic import sparring_set
+from interaction.windows import history_windows
+
+
+def _with_people(recordings, people):
+    """The same recordings, each credited to a (actor, reactor) pair of ``people``."""
+    return [replace(r, participants=people[i % len(people)]) for i, r in enumerate(recordings)]
+
+
+@pytest.fixture(scope="module")
+def recordings():
+    return sparring_set("punching", heights=(1.1, 1.4, 1.7), speeds=(1.0, 1.25))
+
+
+PAIRS = [("a", "b"), ("a", "c"), ("b", "c"), ("d", "a"), ("d", "b"), ("c", "d")]
+
+
+def test_participant_split_holds_out_whole_people(recordings):
+    recs = _with_people(recordings, PAIRS)
+    for seed in range(5):
+        train, val = _split_by_participant(recs, 0.2, seed)
+        assert train and val and sorted(train + val) == list(range(len(recs)))
+        seen = set().union(*(recs[i].participants for i in train))
+        held = set().union(*(recs[i].participants for i in val)) - seen
+        # Each validation recording has a person training never saw, and every recording
+        # with such a person is in validation.
+        assert held and all(held & set(recs[i].participants) for i in val)
+        assert len(val) >= 0.2 * len(recs)
+
+
+def test_participant_split_falls_back_to_recordings_without_people(recordings):
+    # The synthetic set names nobody; one person in every recording cannot be held out.
+    for recs in (recordings, _with_people(recordings, [("a", "b"), ("a", "c")])):
+        train, val = _split_by_participant(recs, 0.2, 0)
+        assert train and val and sorted(train + val) == list(range(len(recs)))
+
+
+def test_holdout_folds_are_one_per_person_or_one_per_recording(recordings):
+    recs = _with_people(recordings, PAIRS)
+    folds = holdout_folds(recs)
+    assert len(folds) == 4  # a, b, c, d
+    for person, fold in zip("abcd", folds, strict=True):
+        assert fold == [i for i, r in enumerate(recs) if person in r.participants]
+    assert holdout_folds(recordings) == [[i] for i in range(len(recordings))]
+
+
+def test_ridge_folds_pick_the_penalty_with_least_held_out_error():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(120, 4))
+    y = x @ rng.normal(size=(4, 2)) + 0.8 * rng.normal(size=(120, 2))
+    folds = [np.arange(120) % 3 == k for k in range(3)]
+    chosen = RidgeMap.fit(x, y, folds=folds).alpha
+    errors = []
+    for a in GROUPED_GRID:
+        total = 0.0
+        for held in folds:
+            ridge = RidgeMap.fit(x[~held], y[~held], alpha=a)
+            total += float(np.sum((ridge.predict(x[held]) - y[held]) ** 2))
+        errors.append(total)
+    assert chosen == GROUPED_GRID[int(np.argmin(errors))]
+    with pytest.raises(InteractionError, match="boolean masks"):
+        RidgeMap.fit(x, y, folds=[np.ones(5, dtype=bool)])
+
+
+def _independent_blend(model, recordings, share):
+    """``share * net + (1 - share) * ridge``, the ridge refitted here on every recording."""
+    mapping = model.mapping
+    history = mapping.history
+    windows = [history_windows(model.actor_postures(r.actor), history) for r in recordings]
+    x = [mapping.input_scaling.apply(w) for w in windows]
+    y = [
+        mapping.output_scaling.apply(
+            model.reactor_space.project(model.reactor_features.encode(r.reactor))
+        )
+        for r in recordings
+    ]
+    ridge = RidgeMap.fit(np.concatenate(x), np.concatenate(y), model.metadata["ridge_alpha"])
+    return ridge
+
+
+@pytest.mark.parametrize("net", ["fnn", "rnn"])
+def test_blend_is_the_share_weighted_net_plus_the_ridge_map(recordings, net):
+    model = fit_interaction_model(recordings, ModelConfig(net=net, epochs=20, seed=2))
+    share = model.metadata["blend"]["net_share"]
+    assert share in BLEND_GRID
+    errors = model.metadata["blend"]["validation_mse"]
+    assert errors["blend"] <= min(errors["net"], errors["linear"])
+    ridge = _independent_blend(model, recordings, share)
+    weights = dict(model.mapping.weights)
+    net_only = {
+        k: v / share if k.startswith("output.") else v
+        for k, v in weights.items()
+        if not k.startswith("shortcut.")
+    }
+    actor = recordings[1].actor
+    window = model.mapping.input_scaling.apply(
+        history_windows(model.actor_postures(actor), model.mapping.history)
+    )
+    linear = model.mapping.output_scaling.invert(ridge.predict(window))
+    if share > 0:
+        plain = Mapping(
+            net,
+            model.mapping.history,
+            model.mapping.input_scaling,
+            model.mapping.output_scaling,
+            net_only,
+        )
+        expected = share * plain.predict(model.actor_postures(actor)) + (1 - share) * linear
+    else:
+        expected = linear
+    np.testing.assert_allclose(model.predict_lowdim(actor), expected, atol=1e-9)
+
+
+def test_an_untrained_net_gets_little_share_and_a_trained_one_most():
+    # Random weights (0 epochs) predict nothing useful: the linear map takes over. On the
+    # kicking set the linear map is poor (a kick's answer is not linear in the kick) and
+    # the trained Elman net wins on validation, so it gets the larger share.
+    kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
+    untrained = fit_interaction_model(kicks, ModelConfig(net="fnn", epochs=0, seed=4))
+    trained = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=100, seed=0))
+    assert untrained.metadata["blend"]["net_share"] <= 0.2
+    blend = trained.metadata["blend"]["validation_mse"]
+    assert blend["net"] < blend["linear"]
+    assert trained.metadata["blend"]["net_share"] >= 0.5
+
+
+def test_bad_penalty_and_validation_settings_are_named():
+    with pytest.raises(InteractionError, match="ridge_penalty must be one of grouped, gcv"):
+        ModelConfig(ridge_penalty="loo")
+    with pytest.raises(InteractionError, match="validation must be one of participants"):
+        ModelConfig(validation="frames")
