@@ -14,6 +14,13 @@ delay (tens to hundreds of µs, more on a loaded VM). With ``spin`` > 0 the rate
 until ``spin`` seconds before the tick and busy-waits the rest on the clock: a little CPU
 (``spin / period`` of one core) for a tighter tick. The busy-wait runs only on the real
 ``time.monotonic`` clock; an injected clock (tests) always sleeps.
+
+Prepare, then send on the deadline: :meth:`FixedRate.wait` is :meth:`FixedRate.plan`
+(sleep until ``spin`` before the next due tick, return a :class:`PlannedTick`) followed by
+:meth:`FixedRate.wait_due` (busy-wait to the tick, return its :class:`Tick`). A caller that
+has work to do for the tick (the streamer's safety chain) does it between the two, in
+the time it would otherwise spin, so the deadline is met by the send itself, not by the
+start of the work.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ class Tick:
     Attributes:
         index: tick number since the start (``scheduled = start + index * period``).
         scheduled: when it was due [s, on the rate's clock].
-        actual: when :meth:`FixedRate.wait` returned [s].
+        actual: when :meth:`FixedRate.wait` (or :meth:`FixedRate.wait_due`) returned [s].
         elapsed: time since the previous tick's ``actual`` [s] (one period for the first).
         skipped: ticks skipped just before this one because they were missed.
     """
@@ -52,6 +59,28 @@ class Tick:
     def lateness(self) -> float:
         """``actual - scheduled`` [s]: how late this tick started (>= 0)."""
         return self.actual - self.scheduled
+
+
+@dataclass(frozen=True)
+class PlannedTick:
+    """The next tick, before it is due (see :meth:`FixedRate.plan`).
+
+    Attributes:
+        index: tick number since the start.
+        scheduled: when it is due [s].
+        woke: when :meth:`FixedRate.plan` returned [s] (before ``scheduled`` unless late).
+        skipped: ticks skipped just before this one because they were missed.
+    """
+
+    index: int
+    scheduled: float
+    woke: float
+    skipped: int
+
+    @property
+    def earliest(self) -> float:
+        """The earliest time this tick can start [s]: ``max(scheduled, woke)``."""
+        return max(self.scheduled, self.woke)
 
 
 class FixedRate:
@@ -113,8 +142,12 @@ class FixedRate:
         now = self._clock() if now is None else now
         return int(math.floor((now - self._start) / self.period)) + 1
 
-    def wait(self) -> Tick:
-        """Sleep until the next due tick and return it; skip (and count) missed ticks."""
+    def plan(self) -> PlannedTick:
+        """Sleep until ``spin`` before the next due tick (missed ticks skipped, counted).
+
+        Returns:
+            The tick to run next; pass it to :meth:`wait_due` once its work is prepared.
+        """
         now = self._clock()
         if self._start is None:
             self._start = now
@@ -123,24 +156,48 @@ class FixedRate:
         skipped = 0
         if now >= scheduled + self.period:
             # Late by a whole period or more: run the latest due tick, skip the others.
-            behind = int(math.floor((now - scheduled) / self.period))
-            skipped = behind
-            self._next_index += behind
+            skipped = int(math.floor((now - scheduled) / self.period))
+            self._next_index += skipped
             scheduled = self._start + self._next_index * self.period
         while now < scheduled - self._spin:
             self._sleep(scheduled - self._spin - now)
             now = self._clock()
-        while now < scheduled:  # the busy-wait (only with spin > 0 on the real clock)
+        return PlannedTick(self._next_index, scheduled, now, skipped)
+
+    def wait_due(self, planned: PlannedTick) -> Tick:
+        """Busy-wait until ``planned`` is due and return it as the tick that runs.
+
+        If the work prepared since :meth:`plan` (or a stall) took past the next due tick,
+        the tick that runs is the latest one due and the ticks passed are skipped and
+        counted, as in :meth:`plan`: a tick never starts a whole period late.
+
+        Raises:
+            RateError: ``planned`` is not the tick this rate planned last.
+        """
+        if planned.index != self._next_index or self._start is None:
+            raise RateError(f"{self.name}: tick {planned.index} was not planned by plan()")
+        now = self._clock()
+        while now < planned.scheduled:  # the busy-wait (only with spin > 0 on the real clock)
             now = self._clock()
+        index, scheduled, skipped = planned.index, planned.scheduled, planned.skipped
+        if now >= scheduled + self.period:
+            behind = int(math.floor((now - scheduled) / self.period))
+            index += behind
+            skipped += behind
+            scheduled = self._start + index * self.period
         tick = Tick(
-            index=self._next_index,
+            index=index,
             scheduled=scheduled,
             actual=now,
             elapsed=now - self._last_actual,
             skipped=skipped,
         )
         self._last_actual = now
-        self._next_index += 1
+        self._next_index = index + 1
         self.ticks += 1
         self.skipped += skipped
         return tick
+
+    def wait(self) -> Tick:
+        """Sleep until the next due tick and return it; skip (and count) missed ticks."""
+        return self.wait_due(self.plan())

@@ -120,3 +120,37 @@ def test_spin_must_be_shorter_than_a_period():
         FixedRate(100.0, spin=0.01)
     with pytest.raises(RateError, match="spin must be in"):
         FixedRate(100.0, spin=-1.0)
+
+
+def test_work_between_plan_and_due_past_the_next_tick_is_skipped_and_counted():
+    clock = FakeClock()
+    rate = FixedRate(100.0, clock=clock, sleep=clock.sleep)
+    rate.wait()
+    planned = rate.plan()
+    assert planned.index == 1 and planned.skipped == 0
+    assert planned.woke == pytest.approx(planned.scheduled)  # fake clock: no spin
+    clock.now += 0.025  # the prepared work took 2.5 periods
+    tick = rate.wait_due(planned)
+    assert tick.index == 3 and tick.skipped == 2
+    assert 0 <= tick.lateness < rate.period  # never a whole period late
+    nxt = rate.wait()
+    assert nxt.index == 4 and nxt.skipped == 0
+    assert rate.ticks + rate.skipped == rate.nominal_ticks()
+
+
+def test_due_refuses_a_tick_it_did_not_plan():
+    clock = FakeClock()
+    rate = FixedRate(100.0, clock=clock, sleep=clock.sleep)
+    stale = rate.plan()
+    rate.wait_due(stale)
+    with pytest.raises(RateError, match="not planned"):
+        rate.wait_due(stale)
+
+
+def test_plan_wakes_before_the_tick_and_due_never_returns_early_on_the_real_clock():
+    rate = FixedRate(200.0, spin=0.002)
+    for _ in range(20):
+        planned = rate.plan()
+        tick = rate.wait_due(planned)
+        assert planned.earliest >= planned.scheduled
+        assert tick.actual >= planned.scheduled and tick.actual >= planned.woke
