@@ -3,17 +3,23 @@
 Two clocks meet here. A producer (the live responder at ~30 fps, a file player, a launch
 config) calls :meth:`Streamer.set_target` whenever it has a new target; the streamer's
 own thread ticks on a :class:`~robot.rate.FixedRate` schedule (default NAO V6's 12 ms)
-and each tick:
+and each tick, prepared in the ``spin`` before it is due:
 
-1. reads the measured angles from the robot (logged; used by the safety chain);
+1. takes the latest measured angles (read on the tick, or by the background reader
+   right after each send, so its work falls in the tick's slack, not on the deadline);
 2. chooses a mode: ``run`` (fresh target), ``hold`` (target older than ``stale_after``:
    hold the last command), ``blend`` (stale for ``hold_time`` more: blend to the safe
    posture), ``estop`` (the e-stop tripped: hold the measured posture for ``hold_time``,
    then blend to the safe posture; latched), ``stopping`` (:meth:`Streamer.stop`: blend
    to the safe posture, then end);
 3. passes the request through :class:`~robot.safety.SafetyFilter` (the last gate:
-   nothing reaches the sink without it) using the real elapsed time since the last tick;
-4. sends the safe command to the sink and appends it to the telemetry.
+   nothing reaches the sink without it) using the elapsed time since the last send;
+4. on the deadline (:meth:`robot.rate.FixedRate.wait_due`) sends the safe command to
+   the sink, then appends it to the telemetry with the send time.
+
+The chain runs before the deadline with the time elapsed since the previous send up to
+the earliest moment this send can happen; the real elapsed time is never shorter, so the
+velocity bound holds at the robot (it is conservative by the busy-wait's length at most).
 
 Missed ticks (a stall) are skipped and counted by the rate, never sent as a burst, and
 the velocity clamp uses the real elapsed time capped at one period, so a stall never
@@ -26,10 +32,11 @@ A fresh target ends ``hold``/``blend`` (the producer came back); ``estop`` and
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -38,7 +45,15 @@ import numpy as np
 from robot.exceptions import ConnectionLostError, RobotError, RobotTimeoutError
 from robot.joints import NAO_V6, JointTable
 from robot.rate import FixedRate, Tick
-from robot.safety import SafetyConfig, SafetyFilter, limits_for, project_into_limits
+from robot.realtime import (
+    FrozenGc,
+    RealtimeError,
+    SwitchInterval,
+    check_cpus,
+    check_priority,
+    tune_current_thread,
+)
+from robot.safety import SafetyConfig, SafetyFilter, SafetyResult, limits_for, project_into_limits
 from robot.smoothing import JerkLimitedSmoother
 from robot.telemetry import TelemetryWriter
 
@@ -118,8 +133,20 @@ class StreamerConfig:
         max_acceleration: for smoothing [rad/s^2].
         max_jerk: for smoothing [rad/s^3].
         safety: the safety chain's settings.
-        spin: busy-wait this long before each tick for a precise wake-up [s] (0: sleep
-            only; see :class:`robot.rate.FixedRate`). Costs ``spin * rate_hz`` of a core.
+        spin: wake this long before each tick, prepare the command (safety chain) and
+            busy-wait the rest, so the send is on the deadline [s] (0: sleep only; see
+            :class:`robot.rate.FixedRate`). Costs up to ``spin * rate_hz`` of a core.
+        switch_interval: the process's GIL switch interval while streaming [s]
+            (``sys.setswitchinterval``; restored when the loop ends), so a tick waking
+            while another thread runs Python waits at most this long; ``None``: leave
+            Python's (5 ms).
+        freeze_gc: ``gc.freeze()`` what exists when the loop starts (undone when it ends),
+            so a collection during the run never scans the loaded model and modules.
+        realtime_priority: SCHED_FIFO priority (1-99) for the tick thread, so other
+            processes cannot preempt it; needs root or CAP_SYS_NICE: when refused, a
+            warning is logged (and kept in :attr:`Streamer.tuning_warnings`) and the tick
+            runs at normal priority. ``None`` (default): never asked.
+        cpu_affinity: CPUs the tick thread may run on; ``None`` (default): any.
     """
 
     rate_hz: float = 1.0 / NAO_V6.cycle_time
@@ -134,6 +161,10 @@ class StreamerConfig:
     max_jerk: float = 2000.0
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     spin: float = 0.001
+    switch_interval: float | None = 0.0005
+    freeze_gc: bool = True
+    realtime_priority: int | None = None
+    cpu_affinity: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_after", "blend_duration", "max_acceleration", "max_jerk"):
@@ -144,6 +175,14 @@ class StreamerConfig:
             raise StreamerError(f"hold_time must be >= 0 s, got {self.hold_time!r}")
         if not (isinstance(self.read_every, int) and self.read_every >= 1):
             raise StreamerError(f"read_every must be an integer >= 1, got {self.read_every!r}")
+        si = self.switch_interval
+        if si is not None and not (isinstance(si, (int, float)) and math.isfinite(si) and si > 0):
+            raise StreamerError(f"switch_interval must be a time > 0 s or None, got {si!r}")
+        try:
+            check_priority(self.realtime_priority)
+            check_cpus(self.cpu_affinity)
+        except RealtimeError as exc:
+            raise StreamerError(str(exc)) from None
         if self.safe_posture not in NAO_V6.postures:
             raise StreamerError(
                 f"safe_posture {self.safe_posture!r} has no joint values;"
@@ -154,6 +193,18 @@ class StreamerConfig:
 def _smoothstep(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A command computed before its deadline, waiting to be sent."""
+
+    mode: str
+    request: np.ndarray
+    result: SafetyResult
+    now: float
+    woke: float
+    skipped: int
 
 
 @dataclass
@@ -235,6 +286,9 @@ class Streamer:
         self._reader: threading.Thread | None = None
         self._reader_stop = threading.Event()
         self._reader_error: BaseException | None = None
+        self._sent_event = threading.Event()  # the reader reads right after each send
+        self._last_sent: float | None = None
+        self.tuning_warnings: tuple[str, ...] = ()
         self._mode = "run"
         self._started_at: float | None = None
         self._hold_posture: np.ndarray | None = None
@@ -378,6 +432,12 @@ class Streamer:
 
     def _read_loop(self) -> None:
         while not self._reader_stop.is_set():
+            # Right after a send: the read's work stays clear of the next deadline. A
+            # period without a send (a stall, or no loop yet) reads anyway.
+            self._sent_event.wait(self.rate.period)
+            self._sent_event.clear()
+            if self._reader_stop.is_set():
+                return
             try:
                 measured = self._read_once(self._clock())
             except ConnectionLostError as exc:
@@ -385,15 +445,48 @@ class Streamer:
                 return
             if measured is not None:
                 self._measured = measured  # one reference swap: atomic for the tick
-            self._reader_stop.wait(self.rate.period)
+
+    @contextlib.contextmanager
+    def realtime_settings(self) -> Iterator[None]:
+        """Apply the config's switch interval, frozen GC and thread priority/CPUs to this
+        process and the calling thread for the block (:meth:`run` does; use it around
+        your own loop that calls :meth:`step`)."""
+        undo = []
+        try:
+            if self.config.switch_interval is not None:
+                undo.append(SwitchInterval(self.config.switch_interval))
+            if self.config.freeze_gc:
+                undo.append(FrozenGc())
+            tuning = tune_current_thread(
+                self.config.realtime_priority, self.config.cpu_affinity, name="streamer"
+            )
+            undo.append(tuning)
+            self.tuning_warnings = tuning.warnings
+            for warning in tuning.warnings:
+                self._event(self._clock(), "tuning", warning)
+            yield
+        finally:
+            for handle in reversed(undo):
+                handle.restore()
 
     def run(self, max_ticks: int | None = None) -> None:
-        """Run the loop in this thread until stopped (or ``max_ticks`` commands sent)."""
+        """Run the loop in this thread until stopped (or ``max_ticks`` commands sent).
+
+        Each tick is planned (sleep until ``spin`` before it is due), prepared (mode,
+        safety chain) and sent on its deadline.
+        """
         try:
-            while max_ticks is None or self.stats.ticks < max_ticks:
-                tick = self.rate.wait()
-                if not self.step(tick):
-                    break
+            with self.realtime_settings():
+                while max_ticks is None or self.stats.ticks < max_ticks:
+                    planned = self.rate.plan()
+                    prepared = self._prepare(
+                        planned.earliest, planned.index, planned.woke, planned.skipped
+                    )
+                    if prepared is None:
+                        break
+                    tick = self.rate.wait_due(planned)
+                    if not self._send(prepared, tick):
+                        break
         finally:
             if self.telemetry is not None:
                 self.telemetry.flush()
@@ -404,12 +497,12 @@ class Streamer:
         if self.telemetry is not None:
             self.telemetry.event(t, what, detail)
 
-    def _read(self, now: float, tick: Tick) -> np.ndarray | None:
+    def _read(self, now: float, index: int) -> np.ndarray | None:
         if self._reader is not None:
             if self._reader_error is not None:
                 raise self._reader_error
             return self._measured
-        if tick.index % self.config.read_every:
+        if index % self.config.read_every:
             return self._measured
         measured = self._read_once(now)
         if measured is not None:
@@ -491,26 +584,47 @@ class Streamer:
         return self._blend(now)  # blend, stopping
 
     def step(self, tick: Tick) -> bool:
-        """One tick: read, choose the mode, filter, send, log. False when the loop ends."""
-        now = tick.actual
+        """One tick paced by the caller: prepare and send at once. False when the loop ends.
+
+        ``tick.actual`` is the tick's time; the chain's elapsed time runs from the previous
+        send to it (never longer than the real time between the sends).
+        """
+        prepared = self._prepare(tick.actual, tick.index, tick.actual, tick.skipped)
+        return prepared is not None and self._send(prepared, tick)
+
+    def _prepare(self, now: float, index: int, woke: float, skipped: int) -> _Prepared | None:
+        """Read, choose the mode and filter for a tick that starts at ``now`` at the
+        earliest; ``None`` when the loop ends here (stopped without a blend)."""
         if self._started_at is None:
             self._started_at = now
-        if tick.skipped:
-            self.stats.missed += tick.skipped
+        if skipped:
+            self.stats.missed += skipped
             if self.telemetry is not None:
-                self.telemetry.missed(now, tick.index, tick.skipped)
-        measured = self._read(now, tick)
+                self.telemetry.missed(now, index, skipped)
+        measured = self._read(now, index)
         mode = self._choose_mode(now)
         if mode == "stopping" and not self._stop_blend:
             self._event(now, "stopped", "holding the last command")
-            return False
+            return None
+        # Elapsed up to the earliest send time: the real one is never shorter.
+        last_sent = self._last_sent
+        elapsed = now - last_sent if last_sent is not None else self.rate.period
         previous = self.filter.last_command
         request = self._request(mode, now)
-        result = self.filter(request, tick.elapsed, measured)
+        result = self.filter(request, elapsed, measured)
         if self._smoother is not None and mode == "run":
-            self._smoother.resync(
-                request, result.command, previous, min(tick.elapsed, self.rate.period)
-            )
+            self._smoother.resync(request, result.command, previous, min(elapsed, self.rate.period))
+        return _Prepared(mode, request, result, now, woke, skipped)
+
+    def _send(self, prepared: _Prepared, tick: Tick) -> bool:
+        """Send a prepared command now, log it with the send time. False when the loop ends."""
+        now, mode, result = prepared.now, prepared.mode, prepared.result
+        sent_at = self._clock()
+        late = tick.skipped - prepared.skipped  # the preparation ran past the next tick
+        if late > 0:
+            self.stats.missed += late
+            if self.telemetry is not None:
+                self.telemetry.missed(sent_at, tick.index, late)
         try:
             self.sink.send(self.names, result.command)
         except ConnectionLostError as exc:
@@ -520,19 +634,23 @@ class Streamer:
         except (RobotError, OSError) as exc:
             self.stats.send_errors += 1
             self._event(now, "send_error", f"{type(exc).__name__}: {exc}")
+        elapsed = sent_at - self._last_sent if self._last_sent is not None else self.rate.period
+        self._last_sent = sent_at
+        self._sent_event.set()
         self.stats.ticks += 1
         self.stats.modes[mode] += 1
         if self.telemetry is not None:
             index = self.table.index
             self.telemetry.command(
-                now,
+                sent_at,
                 tick.index,
                 tick.scheduled,
-                tick.elapsed,
+                elapsed,
                 mode,
-                request,
+                prepared.request,
                 result.command,
                 [(index(c.joint), c.reason.value, c.requested, c.sent) for c in result.clamps],
+                woke=prepared.woke,
             )
         if mode == "stopping":
             reached = np.max(np.abs(result.command - self._safe)) < 1e-3

@@ -9,11 +9,13 @@ NaN where unknown. Every map has a ``"kind"``:
 
 - ``header`` (first): ``format`` = ``"nao-duet-telemetry"``, ``version``, ``joint_names``,
   ``rate_hz``, ``period`` [s], ``wall_time`` [s since the epoch], ``settings`` (map).
-- ``command``: ``t``, ``tick`` (schedule index), ``scheduled`` [s], ``elapsed`` [s since the
-  previous command], ``mode`` (``"run"``, ``"hold"``, ``"blend"``, ``"estop"``,
-  ``"stopping"``), ``requested`` (targets before the chain, NaN = hold), ``sent`` (after
-  it), ``clamps``: list of ``[joint_index, reason, value_before, value_after]`` (reason:
-  a :class:`robot.safety.ClampReason` value).
+- ``command``: ``t`` (when the command was handed to the robot: the send time),
+  ``tick`` (schedule index), ``scheduled`` [s], ``elapsed`` [s since the previous send],
+  ``woke`` (when the tick's work began, before ``scheduled`` when the streamer prepares
+  ahead; absent in files written before it was added), ``mode`` (``"run"``, ``"hold"``,
+  ``"blend"``, ``"estop"``, ``"stopping"``), ``requested`` (targets before the chain,
+  NaN = hold), ``sent`` (after it), ``clamps``: list of ``[joint_index, reason,
+  value_before, value_after]`` (reason: a :class:`robot.safety.ClampReason` value).
 - ``measured``: ``t``, ``angles``.
 - ``missed``: ``t``, ``tick`` (the tick that ran after the gap), ``count`` (ticks skipped).
 - ``event``: ``t``, ``what`` (``"stale"``, ``"estop"``, ``"send_error"`` …), ``detail``.
@@ -111,12 +113,15 @@ class TelemetryWriter:
         requested: np.ndarray,
         sent: np.ndarray,
         clamps: Sequence[tuple[int, str, float, float]],
+        woke: float | None = None,
     ) -> None:
-        """Record one command sent (see the module docstring for the fields)."""
+        """Record one command sent at ``t`` (see the module docstring for the fields;
+        ``woke`` defaults to ``t``)."""
         self._write(
             {
                 "kind": "command",
                 "t": t,
+                "woke": t if woke is None else woke,
                 "tick": tick,
                 "scheduled": scheduled,
                 "elapsed": elapsed,
