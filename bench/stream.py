@@ -4,26 +4,46 @@ For each rate (83.3 Hz = NAO V6's 12 ms cycle, and 100 Hz), the same streaming w
 (read the measured angles, safety chain, send ``setAngles`` as a notification, telemetry)
 runs for ``--duration`` seconds against the simulated NAO in another process, paced
 
-* by :class:`robot.rate.FixedRate` (absolute schedule, missed ticks skipped and counted),
-* by ``loop_rate_limiters.RateLimiter`` (PyPI; re-arms from the wake-up time),
+* by :class:`robot.rate.FixedRate` (absolute schedule, missed ticks skipped and counted;
+  the streamer prepares each command in the ``spin`` before its tick and sends it on the
+  deadline),
+* by ``loop_rate_limiters.RateLimiter`` (PyPI; re-arms from the wake-up time; the same
+  :meth:`Streamer.step` runs after each of its wake-ups),
 
-one after the other in the same run, while a **stall probe** in a third process sleeps
-1 ms in a loop and records every gap over ``--stall-threshold`` ms: pauses of the whole
-machine (this VM can pause a process for ~100 ms). A tick interval that overlaps a
-recorded stall (+- 2 ms), or follows one (its first tick was made late by it), is "in a
-stall"; ``ticks_skipped_outside_stalls`` counts skips the probe did not explain. The
-period error is reported for all ticks and for the
-ticks outside stalls, so the machine's pauses are told apart from the streamer's own
-lateness.
+one after the other in the same run, with the same process settings (GIL switch
+interval, frozen GC, optional SCHED_FIFO: ``--switch-interval``, ``--no-freeze-gc``,
+``--realtime-priority``), while **stall probes** watch the machine.
+
+Stall probes (the definition used for the ``outside_stalls`` figures): one process per
+CPU, pinned to it (``sched_setaffinity``) and, where the OS allows, at the highest
+SCHED_FIFO priority, sleeps ``--probe-sleep`` ms in a loop and records every gap over
+``--stall-threshold`` ms. At top real-time priority no other process can delay a probe,
+so a gap means that CPU did not run at all (the hypervisor paused the vCPU, or the kernel
+was busy): a machine stall. Without the permission a probe runs at normal priority and
+also sees other processes' load (``probe_policy`` says which). A tick interval is "in a
+stall" when it overlaps a gap of any CPU's probe (+- ``--stall-pad`` ms) or follows such
+an interval (its first tick was made late by it). ``in_stall_fraction`` is the share of
+intervals excluded; ``ticks_skipped_outside_stalls`` counts skips no probe explained.
+
+Legacy definition (reported beside it as ``legacy_probe``, for comparison with earlier
+runs): one unpinned normal-priority probe sleeping 1 ms, gaps over 5 ms, +- 2 ms. It
+misses 1-5 ms pauses, so it leaves stalled ticks in the "outside" set.
+
+Timestamps: every tick's time is its **send time** (``t`` of the telemetry ``command``
+record: just before ``setAngles`` is handed to the socket). Before the streamer
+prepared ahead, the command was sent after the work that followed the wake-up, and the
+benchmark timed the wake-up; now the wake-up (``woke``) precedes the deadline and the
+send is on it.
 
 Printed JSON per rate and pacer: ``ticks_sent``, ``ticks_skipped``, ``nominal_ticks``
 (periods elapsed), ``schedule_error_pct`` = (sent + skipped - nominal) / nominal x 100
 (the drift; the target is within 0.1 %), ``mean_rate_hz``, period error
 ``|interval - period x ticks spanned|`` p50/p99/max [ms] over all ticks and outside
 stalls (on an absolute schedule one late tick shows in two intervals), the tick lateness
-outside stalls (start against the schedule; for the RateLimiter, against its own re-armed
-deadline, which is its interval error), ``in_stall_ticks``, and the simulated NAO's
-violation count.
+(send against the schedule; for the RateLimiter, against its own re-armed deadline,
+which is its interval error) over all ticks and outside stalls, the in-stall counts, the
+simulated NAO's violation count and the load average (``os.getloadavg``) before and after
+the run. ``machine_stalls`` gives each probe's CPU, policy, threshold, sleep and count.
 
 Usage: ``.venv/bin/python bench/stream.py [--duration 60] [--rates 83.333 100]``.
 """
@@ -33,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -50,7 +71,7 @@ from robot.session import Session
 from robot.streamer import MotionSink, Streamer, StreamerConfig
 from robot.telemetry import TelemetryWriter, read_telemetry
 
-PROBE = """
+LEGACY_PROBE = """
 import json, signal, sys, time
 signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
 threshold, duration = float(sys.argv[1]), float(sys.argv[2])
@@ -65,6 +86,31 @@ try:
         last = now
 finally:
     print(json.dumps(stalls), flush=True)
+"""
+
+CPU_PROBE = """
+import json, os, signal, sys, time
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+cpu, threshold, nap, duration = int(sys.argv[1]), *map(float, sys.argv[2:5])
+os.sched_setaffinity(0, {cpu})
+policy = "other"
+try:  # top real-time priority: nothing but a machine pause can delay this loop
+    top = os.sched_get_priority_max(os.SCHED_FIFO)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(top))
+    policy = "fifo"
+except OSError:
+    pass
+stalls, end = [], time.monotonic() + duration
+last = time.monotonic()
+try:
+    while last < end:
+        time.sleep(nap)
+        now = time.monotonic()
+        if now - last > threshold:
+            stalls.append((last, now))
+        last = now
+finally:
+    print(json.dumps({"cpu": cpu, "policy": policy, "stalls": stalls}), flush=True)
 """
 
 
@@ -87,61 +133,82 @@ class Producer:
             self.streamer.set_target(target)
 
 
-def _config(rate: float) -> StreamerConfig:
-    return StreamerConfig(rate_hz=rate, background_reads=True)
+def _config(rate: float, args: argparse.Namespace) -> StreamerConfig:
+    return StreamerConfig(
+        rate_hz=rate,
+        background_reads=True,
+        spin=args.spin / 1e3,
+        switch_interval=args.switch_interval / 1e3 if args.switch_interval > 0 else None,
+        freeze_gc=not args.no_freeze_gc,
+        realtime_priority=args.realtime_priority,
+    )
 
 
-def _run_fixed(url: str, rate: float, duration: float, telemetry_path: Path) -> dict:
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _run_fixed(url: str, rate: float, args: argparse.Namespace, telemetry_path: Path) -> dict:
+    load_before = _load()
     session = Session(timeout=2.0).connect(url, timeout=5.0)
     telemetry = TelemetryWriter(telemetry_path, JOINT_NAMES, rate)
-    streamer = Streamer(MotionSink(session), _config(rate), telemetry)
+    streamer = Streamer(MotionSink(session), _config(rate, args), telemetry)
     producer = Producer(streamer)
     producer.thread.start()
     streamer.start()
-    time.sleep(duration)
+    time.sleep(args.duration)
     streamer.stop(blend=False)
     streamer.join(timeout=10.0)
     producer.stop.set()
     telemetry.close()
     session.close()
     commands = read_telemetry(telemetry_path).of_kind("command")
-    t = np.array([c["t"] for c in commands])
-    index = np.array([c["tick"] for c in commands])
-    start = streamer.rate.start
-    return {"t": t, "index": index, "start": start, "end": float(t[-1]), "period": 1 / rate}
+    return {
+        "t": np.array([c["t"] for c in commands]),
+        "index": np.array([c["tick"] for c in commands]),
+        "start": streamer.rate.start,
+        "end": float(commands[-1]["t"]),
+        "period": 1 / rate,
+        "load": {"before": load_before, "after": _load()},
+        "warnings": list(streamer.tuning_warnings),
+    }
 
 
-def _run_rate_limiter(url: str, rate: float, duration: float, telemetry_path: Path) -> dict:
+def _run_rate_limiter(
+    url: str, rate: float, args: argparse.Namespace, telemetry_path: Path
+) -> dict:
+    load_before = _load()
     session = Session(timeout=2.0).connect(url, timeout=5.0)
     telemetry = TelemetryWriter(telemetry_path, JOINT_NAMES, rate)
-    streamer = Streamer(MotionSink(session), _config(rate), telemetry)
+    streamer = Streamer(MotionSink(session), _config(rate, args), telemetry)
     streamer.start_reader()
     producer = Producer(streamer)
     producer.thread.start()
     limiter = RateLimiter(frequency=rate, name="bench", warn=False)
-    times: list[float] = []
     start = time.monotonic()
     previous = start - 1 / rate
     k = 0
-    while time.monotonic() - start < duration:
-        limiter.sleep()
-        now = time.monotonic()
-        # the same step as the streamer's own loop, only paced differently
-        streamer.step(Tick(k, now, now, now - previous, 0))
-        times.append(now)
-        previous = now
-        k += 1
+    with streamer.realtime_settings():  # the same process settings as the streamer's loop
+        while time.monotonic() - start < args.duration:
+            limiter.sleep()
+            now = time.monotonic()
+            # the same step as the streamer's own loop, only paced differently
+            streamer.step(Tick(k, now, now, now - previous, 0))
+            previous = now
+            k += 1
     producer.stop.set()
     streamer.stop_reader()
     telemetry.close()
     session.close()
-    t = np.array(times)
+    t = np.array([c["t"] for c in read_telemetry(telemetry_path).of_kind("command")])
     return {
         "t": t,
         "index": np.arange(len(t)),
         "start": start,
         "end": float(t[-1]),
         "period": 1 / rate,
+        "load": {"before": load_before, "after": _load()},
+        "warnings": list(streamer.tuning_warnings),
     }
 
 
@@ -155,46 +222,94 @@ def _in_stall(t: np.ndarray, stalls: np.ndarray, pad: float) -> np.ndarray:
     return np.any((a[:, None] < hi) & (b[:, None] > lo), axis=1)
 
 
-def _stats(run: dict, stalls: np.ndarray, skipped_counted: bool) -> dict:
+def _ms(values: np.ndarray) -> dict:
+    if not len(values):
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    p50, p99, top = np.percentile(values, [50, 99, 100]) * 1e3
+    return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(top), 4)}
+
+
+def _outside(errors: np.ndarray, lateness: np.ndarray, t, stalls, pad: float) -> dict:
+    overlaps = _in_stall(t, stalls, pad)
+    # The interval after a stalled one starts at a tick the stall made late: the stall's too.
+    stalled = overlaps | np.concatenate(([False], overlaps[:-1]))
+    return {
+        "overlaps": overlaps,
+        "stalled": stalled,
+        "period_error_ms": _ms(errors[~stalled]),
+        "tick_lateness_ms": _ms(lateness[~stalled]),
+        "in_stall_intervals": int(stalled.sum()),
+        "in_stall_fraction": round(float(stalled.mean()), 4) if len(stalled) else 0.0,
+    }
+
+
+def _stats(
+    run: dict, stalls: np.ndarray, legacy: np.ndarray, pad: float, skipped_counted: bool
+) -> dict:
     t, index, period = run["t"], run["index"], run["period"]
     nominal = int(math.floor((run["end"] - run["start"]) / period)) + 1
     sent = len(t)
     skipped = int(index[-1] + 1 - sent) if skipped_counted else 0
     errors = np.abs(np.diff(t) - period * np.diff(index))
-    overlaps = _in_stall(t, stalls, pad=0.002)
-    # The interval after a stalled one starts at a tick the stall made late: the stall's too.
-    stalled = overlaps | np.concatenate(([False], overlaps[:-1]))
-    calm = errors[~stalled]
-    if skipped_counted:  # how late each tick started against the absolute schedule
+    if skipped_counted:  # how late each tick was sent against the absolute schedule
         lateness = (t - (run["start"] + period * index))[1:]
     else:  # the RateLimiter re-arms from each wake-up: its lateness is the interval error
-        lateness = np.diff(t) - period
-    calm_lateness = np.abs(lateness[~stalled])
+        lateness = np.abs(np.diff(t) - period)
+    calm = _outside(errors, lateness, t, stalls, pad)
+    old = _outside(errors, lateness, t, legacy, 0.002)
     gaps = np.diff(index) - 1  # ticks skipped before each tick
-    skips_outside = int(gaps[(gaps > 0) & ~overlaps].sum())
-
-    def ms(values: np.ndarray, q: float) -> float:
-        return round(float(np.percentile(values, q)) * 1e3, 4) if len(values) else math.nan
-
+    skips_outside = int(gaps[(gaps > 0) & ~calm["overlaps"]].sum())
     return {
         "ticks_sent": sent,
         "ticks_skipped": skipped,
         "nominal_ticks": nominal,
         "schedule_error_pct": round((sent + skipped - nominal) / nominal * 100, 4),
         "mean_rate_hz": round((sent - 1) / (t[-1] - t[0]), 4),
-        "period_error_ms": {"p50": ms(errors, 50), "p99": ms(errors, 99), "max": ms(errors, 100)},
-        "period_error_outside_stalls_ms": {
-            "p50": ms(calm, 50),
-            "p99": ms(calm, 99),
-            "max": ms(calm, 100),
-        },
-        "tick_lateness_outside_stalls_ms": {
-            "p50": ms(calm_lateness, 50),
-            "p99": ms(calm_lateness, 99),
-            "max": ms(calm_lateness, 100),
-        },
-        "in_stall_ticks": int(stalled.sum()),
+        "period_error_ms": _ms(errors),
+        "period_error_outside_stalls_ms": calm["period_error_ms"],
+        "tick_lateness_ms": _ms(lateness),
+        "tick_lateness_outside_stalls_ms": calm["tick_lateness_ms"],
+        "in_stall_intervals": calm["in_stall_intervals"],
+        "in_stall_fraction": calm["in_stall_fraction"],
         "ticks_skipped_outside_stalls": skips_outside,
+        "legacy_probe": {
+            "period_error_outside_stalls_ms": old["period_error_ms"],
+            "in_stall_intervals": old["in_stall_intervals"],
+            "in_stall_fraction": old["in_stall_fraction"],
+        },
+        "load_avg": run["load"],
+        "tuning_warnings": run["warnings"],
+    }
+
+
+def _start_probes(args: argparse.Namespace, total: float) -> list[subprocess.Popen]:
+    cpus = sorted(os.sched_getaffinity(0))
+    probes = [
+        subprocess.Popen(
+            [sys.executable, "-c", CPU_PROBE, str(cpu), str(args.stall_threshold / 1e3)]
+            + [str(args.probe_sleep / 1e3), str(total)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for cpu in cpus
+    ]
+    probes.append(
+        subprocess.Popen(
+            [sys.executable, "-c", LEGACY_PROBE, "0.005", str(total)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+    )
+    return probes
+
+
+def _stall_summary(stalls: np.ndarray, window: tuple[float, float]) -> dict:
+    inside = stalls[(stalls[:, 1] >= window[0]) & (stalls[:, 0] <= window[1])]
+    length = inside[:, 1] - inside[:, 0]
+    return {
+        "count": int(len(inside)),
+        "max_ms": round(float(length.max()) * 1e3, 2) if len(inside) else 0.0,
+        "total_ms": round(float(length.sum()) * 1e3, 2),
     }
 
 
@@ -203,16 +318,31 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per run")
     parser.add_argument("--rates", type=float, nargs="+", default=[1 / 0.012, 100.0])
-    parser.add_argument("--stall-threshold", type=float, default=5.0, help="probe gap [ms]")
+    parser.add_argument("--stall-threshold", type=float, default=2.0, help="probe gap [ms]")
+    parser.add_argument("--probe-sleep", type=float, default=0.5, help="probe's sleep [ms]")
+    parser.add_argument("--stall-pad", type=float, default=1.0, help="around a gap [ms]")
+    parser.add_argument("--spin", type=float, default=1.0, help="streamer's spin [ms]")
+    parser.add_argument(
+        "--switch-interval", type=float, default=0.5, help="GIL switch interval [ms] (0: 5 ms)"
+    )
+    parser.add_argument("--no-freeze-gc", action="store_true", help="leave the GC unfrozen")
+    parser.add_argument(
+        "--realtime-priority", type=int, default=None, help="SCHED_FIFO priority of the tick"
+    )
     args = parser.parse_args()
 
     total = args.duration * 2 * len(args.rates) + 30.0
-    probe = subprocess.Popen(
-        [sys.executable, "-c", PROBE, str(args.stall_threshold / 1e3), str(total)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    results: dict = {"duration_s": args.duration, "rates": {}}
+    probes = _start_probes(args, total)
+    results: dict = {
+        "duration_s": args.duration,
+        "settings": {
+            "spin_ms": args.spin,
+            "switch_interval_ms": args.switch_interval or 5.0,
+            "freeze_gc": not args.no_freeze_gc,
+            "realtime_priority": args.realtime_priority,
+        },
+        "rates": {},
+    }
     runs = []
     with spawn_mock_process() as mock, tempfile.TemporaryDirectory() as tmp:
         admin = Session(timeout=5.0).connect(mock.url, timeout=5.0)
@@ -220,32 +350,47 @@ def main() -> None:
         admin.service("ALMotion").wakeUp(_timeout=30.0)
         for rate in args.rates:
             mock_robot.reset()
-            fixed = _run_fixed(mock.url, rate, args.duration, Path(tmp) / f"{rate}.telemetry")
+            fixed = _run_fixed(mock.url, rate, args, Path(tmp) / f"{rate}.telemetry")
             fixed_violations = len(mock_robot.getViolations(0))
             mock_robot.reset()
             limiter = _run_rate_limiter(
-                mock.url, rate, args.duration, Path(tmp) / f"{rate}-limiter.telemetry"
+                mock.url, rate, args, Path(tmp) / f"{rate}-limiter.telemetry"
             )
             limiter_violations = len(mock_robot.getViolations(0))
             runs.append((rate, fixed, fixed_violations, limiter, limiter_violations))
         admin.close()
-    probe.terminate()
-    out, _ = probe.communicate(timeout=30.0)
-    stalls = np.array(json.loads(out) if out.strip() else [], dtype=float).reshape(-1, 2)
+    reports = []
+    for probe in probes:
+        probe.terminate()
+        out, _ = probe.communicate(timeout=30.0)
+        reports.append(json.loads(out) if out.strip() else None)
+    *per_cpu, legacy_report = reports
+    per_cpu = [r for r in per_cpu if r is not None]
+    stalls = np.array([g for r in per_cpu for g in r["stalls"]], dtype=float).reshape(-1, 2)
+    legacy = np.array(legacy_report or [], dtype=float).reshape(-1, 2)
+    pad = args.stall_pad / 1e3
     for rate, fixed, fixed_violations, limiter, limiter_violations in runs:
-        fixed_stats = _stats(fixed, stalls, skipped_counted=True)
+        fixed_stats = _stats(fixed, stalls, legacy, pad, skipped_counted=True)
         fixed_stats["robot_violations"] = fixed_violations
-        limiter_stats = _stats(limiter, stalls, skipped_counted=False)
+        limiter_stats = _stats(limiter, stalls, legacy, pad, skipped_counted=False)
         limiter_stats["robot_violations"] = limiter_violations
         limiter_stats["drift_ticks"] = limiter_stats["ticks_sent"] - limiter_stats["nominal_ticks"]
         results["rates"][f"{rate:.3f}"] = {"fixed_rate": fixed_stats, "rate_limiter": limiter_stats}
     window = (min(r[1]["start"] for r in runs), max(r[3]["end"] for r in runs))
-    inside = stalls[(stalls[:, 1] >= window[0]) & (stalls[:, 0] <= window[1])]
     results["machine_stalls"] = {
         "threshold_ms": args.stall_threshold,
-        "count": int(len(inside)),
-        "max_ms": round(float((inside[:, 1] - inside[:, 0]).max()) * 1e3, 2) if len(inside) else 0,
-        "total_ms": round(float((inside[:, 1] - inside[:, 0]).sum()) * 1e3, 2),
+        "probe_sleep_ms": args.probe_sleep,
+        "pad_ms": args.stall_pad,
+        "per_cpu": [
+            {
+                "cpu": r["cpu"],
+                "probe_policy": r["policy"],
+                **_stall_summary(np.array(r["stalls"], dtype=float).reshape(-1, 2), window),
+            }
+            for r in per_cpu
+        ],
+        "any_cpu": _stall_summary(stalls, window),
+        "legacy_probe": {"threshold_ms": 5.0, "sleep_ms": 1.0, **_stall_summary(legacy, window)},
     }
     print(json.dumps(results, indent=2))
 
