@@ -123,9 +123,11 @@ def _check_distal_rest() -> None:
 
 _check_distal_rest()
 
-_BONE_BASES = np.concatenate([_REST[:, None], _BASIS], axis=1)  # (14, 3, 3): rest, e1, e2
-"""Each bone's orthonormal basis as rows; in it a bone direction is (cos, .., ..) of its
-swing, and the swing's planar angles are angle / sin * (-c2, c1) (rest x e1 = e2)."""
+_BONE_BASES = np.concatenate([_REST[:, None], _BASIS], axis=1)  # (14, 3, 3)
+"""Each bone's orthonormal basis as rows: its rest direction and plane axes e1, e2. A
+unit bone direction there is c = (cos a, sin a * n1, sin a * n2) for a swing by angle a
+towards plane axis n, and the swing's planar angles are a / sin a * (-c2, c1), since
+rest x e1 = e2 and rest x e2 = -e1."""
 
 
 def _bone_coordinates_matrix() -> np.ndarray:
@@ -147,6 +149,8 @@ _TORSO_ROWS[0, _RIGHT] = -1.0
 _TORSO_ROWS[1, _NECK], _TORSO_ROWS[1, _TORSO] = 1.0, -1.0
 """(2, 15): skeleton -> its left-right line and its spine (torso to neck)."""
 _MIN_TORSO_M, _MIN_BONE_M, _MIN_SIN = 1e-6, 1e-6, 1e-12
+"""The batch path's guards: torso axes and bones shorter than 1e-6 m are degenerate, and a
+swing whose sine is below 1e-12 is no swing."""
 
 
 def _rotate(rotvec: np.ndarray, vectors: np.ndarray) -> np.ndarray:
