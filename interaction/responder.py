@@ -143,17 +143,21 @@ class Responder:
             The reactor's response for this frame.
 
         Raises:
-            InteractionError: ``frame`` has the wrong shape or holds infinite values.
+            InteractionError: ``frame`` has the wrong shape or holds infinite values, or
+                (:class:`~interaction.exceptions.FeatureError`) its skeleton is degenerate
+                (no left-right line, a zero-length bone). The responder is then left as
+                it was: the frame is not counted and sets no heading.
         """
-        self.frames += 1
         complete, filled = self._complete(frame)
         if complete is None:
+            self.frames += 1
             self.missing_frames += 1
             if self._last_posture is None:
                 return self._mean_response
             return self._answer(self._state.step(self._last_posture), False, 0)
-        self.filled_joints += filled
         posture = self._actor_posture(complete)
+        self.frames += 1
+        self.filled_joints += filled
         self._last_frame, self._last_posture = complete, posture
         return self._answer(self._state.step(posture), True, filled)
 
@@ -184,17 +188,20 @@ class Responder:
         return filled, int(missing.sum())
 
     def _actor_posture(self, frame: np.ndarray) -> np.ndarray:
-        if self._reference is None:
-            self._reference = frame
-            self._rotation_t = rotation_about_vertical(heading_angle(frame)).T
+        """The actor's posture; the first frame since reset fixes the heading, if usable."""
+        reference, rotation_t = self._reference, self._rotation_t
+        if reference is None or rotation_t is None:
+            reference, rotation_t = frame, rotation_about_vertical(heading_angle(frame)).T
         if self._actor_positions:
             # PositionFeatures.encode for one frame: torso-relative, heading-rotated.
-            body = (frame - frame[_TORSO]) @ self._rotation_t
+            body = (frame - frame[_TORSO]) @ rotation_t
             features = body[_NON_TORSO].reshape(-1)
         elif self._actor_encode_frame is not None:
-            features = self._actor_encode_frame((frame - frame[_TORSO]) @ self._rotation_t)
+            features = self._actor_encode_frame((frame - frame[_TORSO]) @ rotation_t)
         else:
-            features = self.model.actor_features.encode(frame[None], self._reference)[0]
+            features = self.model.actor_features.encode(frame[None], reference)[0]
+        # Kept only once the frame encoded: a rejected first frame sets no heading.
+        self._reference, self._rotation_t = reference, rotation_t
         return (features - self._a_mean) @ self._a_components_t
 
     def _answer(self, posture: np.ndarray, observed: bool, filled: int) -> Response:

@@ -114,3 +114,23 @@ def test_angle_features_take_the_generic_path(recordings):
     actor = recordings[0].actor[:12]
     live = _run(Responder(model), actor)
     np.testing.assert_allclose([r.skeleton for r in live], model.predict_sequence(actor), atol=1e-9)
+
+
+def _without_width(frame):
+    """``frame`` with shoulders and hips moved onto the torso's vertical: no heading."""
+    flat = np.array(frame)
+    for name in ("l_shoulder", "l_hip", "r_shoulder", "r_hip"):
+        flat[HUMAN_INDEX[name], [0, 2]] = flat[HUMAN_INDEX["torso"], [0, 2]]
+    return flat
+
+
+def test_a_rejected_first_frame_sets_no_heading(model, recordings):
+    actor = recordings[1].actor
+    responder = Responder(model)
+    with pytest.raises(InteractionError, match="no horizontal extent"):
+        responder.push(_without_width(actor[0]))
+    assert responder.frames == 0
+    got = _run(responder, actor[:10])
+    expected = _run(Responder(model), actor[:10])
+    np.testing.assert_array_equal([r.features for r in got], [r.features for r in expected])
+    assert responder.frames == 10

@@ -110,3 +110,26 @@ def test_an_infinite_joint_is_an_error_even_beside_missing_ones(case):
     again = Responder(model)
     again.push(recordings[0].actor[0])
     np.testing.assert_allclose(after.features, again.push(recordings[0].actor[2]).features)
+
+
+@pytest.mark.parametrize("single_frame", [True, False])
+def test_a_rejected_frame_leaves_the_angle_responder_as_it_was(single_frame):
+    from interaction.synthetic import sparring_set
+
+    recordings = sparring_set("punching", heights=(1.1, 1.7), speeds=(1.0,))
+    model = fit_interaction_model(recordings, ModelConfig(epochs=2, **ANGLES))
+    actor = recordings[0].actor
+    broken = actor[0].copy()
+    broken[HUMAN_INDEX["l_hand"]] = broken[HUMAN_INDEX["l_elbow"]]
+    responder = Responder(model, single_frame=single_frame)
+    with pytest.raises(InteractionError, match="zero-length bone"):
+        responder.push(broken)  # as the first frame: it must not fix the heading
+    assert responder.frames == 0
+    got = [responder.push(frame) for frame in actor[:5]]
+    with pytest.raises(InteractionError, match="zero-length bone"):
+        responder.push(broken)  # later on: window and state untouched
+    assert responder.frames == 5
+    got += [responder.push(frame) for frame in actor[5:]]
+    fresh = Responder(model, single_frame=single_frame)
+    expected = [fresh.push(frame) for frame in actor]
+    np.testing.assert_array_equal([r.features for r in got], [r.features for r in expected])
