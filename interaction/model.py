@@ -128,7 +128,9 @@ class ModelConfig:
             net's output layer scaled by ``s`` plus a shortcut of ``1 - s`` times the
             ridge map refitted on all training recordings. Without validation data
             (fewer than two recordings) ``s = 1``. trainbr itself still ignores the
-            validation part (MATLAB's semantics): only the share is chosen on it.
+            validation part (MATLAB's semantics): the share is chosen with a trainbr net
+            trained on the training part, and the net kept is then trained from the same
+            start on every recording (twice the training time).
             ``"ridge"``: a fixed linear shortcut from the scaled window to
             the scaled output, the ridge solution on all training recordings (penalty
             by ``ridge_penalty``); the net learns the residual,
@@ -735,6 +737,16 @@ def fit_interaction_model(
                 [targets[i] for i in val_idx],
                 out_scaling,
             )
+        chooser = None
+        if trainer == "br" and val_idx and share > 0:
+            # trainbr needs no validation data: the share was chosen with a net trained
+            # on the training part; the net kept is trained the same way, from the same
+            # start, on every recording (the paper's trainbr net, then blended).
+            chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
+            set_flat_weights(net, problem.w0)
+            problem = SequenceObjective(net, x, y)
+            result = _train(trainer, problem, cfg, progress)
+            set_flat_weights(net, result.weights)
         arrays = net_arrays(net)
         arrays["output.weight"] = share * arrays["output.weight"]
         arrays["output.bias"] = share * arrays["output.bias"]
@@ -742,7 +754,7 @@ def fit_interaction_model(
             "shortcut.weight": (1.0 - share) * ridge.weights.T,
             "shortcut.bias": (1.0 - share) * ridge.bias,
         }
-        blend = {"net_share": share, "validation_mse": blend_errors}
+        blend = {"net_share": share, "validation_mse": blend_errors, "chooser": chooser}
         mapping = Mapping(cfg.net, history, in_scaling, out_scaling, arrays | shortcut)
     else:
         mapping = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net) | shortcut)

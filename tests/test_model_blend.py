@@ -148,3 +148,17 @@ def test_bad_penalty_and_validation_settings_are_named():
         ModelConfig(ridge_penalty="loo")
     with pytest.raises(InteractionError, match="validation must be one of participants"):
         ModelConfig(validation="frames")
+
+
+def test_trainbr_blend_keeps_the_papers_net_trained_on_every_recording():
+    kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
+    blended = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=20, seed=1))
+    plain = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=20, seed=1, shortcut="none"))
+    share = blended.metadata["blend"]["net_share"]
+    assert share > 0 and blended.metadata["blend"]["chooser"]["epochs"] == 20
+    assert plain.metadata["validation_recordings"] == []
+    mine, paper = blended.mapping.weights, plain.mapping.weights
+    for name in ("hidden.weight", "hidden.bias", "recurrent.weight"):
+        np.testing.assert_allclose(mine[name], paper[name], rtol=0, atol=1e-12)
+    for name in ("output.weight", "output.bias"):
+        np.testing.assert_allclose(mine[name], share * paper[name], rtol=0, atol=1e-12)
