@@ -12,8 +12,16 @@ split of its recordings stands in). Reported per case:
   path (baseline, same run, same frames);
 * MPJPE in mm of the reactor in its body frame (torso at the origin, heading from the
   first frame) for the FNN (trainlm), the Elman net (trainbr), the same nets trained with
-  Adam for the same wall time, the ridge map, and the reactor's mean posture; plus the
-  PCA reconstruction floor (the true reactor posture projected and back-projected).
+  Adam for the same wall time, the ridge map (penalty by GCV, and by leaving one person
+  out as the nets' blend chooses it), the reactor's mean posture and the time-indexed
+  mean motion; plus the PCA reconstruction floor (the true reactor posture projected and
+  back-projected); and the nets' share in their blend with the linear map.
+
+``--all-folds`` adds, per case, every participant held out in turn (K3HI: 5 folds of its
+recordings): the MPJPE pooled over every held-out frame, per fold, and in how many folds
+each net is at least as good as every baseline. One held-out participant is a small
+sample (a person's body and style move the error by several mm); the folds are the
+steadier figure.
 
 Prints one JSON document. ``--quick`` runs one case with few epochs (for CI smoke runs).
 The machine's load matters for the timings: the run says how many CPUs it saw.
@@ -37,6 +45,7 @@ sys.path.insert(0, str(REPO))
 from interaction.baselines import LinearBaseline, MeanPoseBaseline  # noqa: E402
 from interaction.bodyframe import to_body_frame  # noqa: E402
 from interaction.datasets import load_dataset  # noqa: E402
+from interaction.evaluate import TimeMeanBaseline  # noqa: E402
 from interaction.model import ModelConfig, fit_interaction_model  # noqa: E402
 from interaction.responder import Responder  # noqa: E402
 
@@ -64,6 +73,16 @@ def mpjpe_mm(predictor, recordings):
         predicted = predictor.predict_sequence(r.actor)
         errors.append(np.linalg.norm(predicted - to_body_frame(r.reactor), axis=-1).ravel())
     return float(1000.0 * np.concatenate(errors).mean())
+
+
+class SkeletonBaseline:
+    """A baseline that predicts skeletons directly (evaluate's time-indexed mean motion)."""
+
+    def __init__(self, baseline):
+        self.baseline = baseline
+
+    def predict_sequence(self, actor):
+        return self.baseline.predict(actor)
 
 
 def pca_floor_mm(model, recordings):
@@ -149,7 +168,16 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
         "rnn_adam_equal_time": mpjpe_mm(adam_rnn, test),
         "linear": mpjpe_mm(linear, test),
         "mean_pose": mpjpe_mm(mean_pose, test),
+        "time_mean": mpjpe_mm(SkeletonBaseline(TimeMeanBaseline.fit(train)), test),
+        # The linear map with the penalty the nets' blend uses (leave one person out).
+        "linear_grouped_cv": mpjpe_mm(
+            LinearBaseline(fnn, train, alpha=fnn.metadata["ridge_alpha"]), test
+        ),
         "pca_floor": pca_floor_mm(fnn, test),
+    }
+    out["net_share"] = {
+        "fnn_lm": (fnn.metadata.get("blend") or {}).get("net_share"),
+        "rnn_br": (rnn.metadata.get("blend") or {}).get("net_share"),
     }
     out["train_seconds"] = {
         "fnn_lm": fnn_s,
@@ -172,11 +200,82 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
         "rnn": responder_cost_us(rnn, test),
         "angles_fnn": angle_responder_cost_us(train, test, base),
     }
-    baselines = min(out["mpjpe_mm"]["linear"], out["mpjpe_mm"]["mean_pose"])
+    baselines = min(out["mpjpe_mm"][k] for k in ("linear", "mean_pose", "time_mean"))
     out["best_baseline_mm"] = baselines
     out["fnn_vs_best_baseline"] = out["mpjpe_mm"]["fnn_lm"] / baselines
     out["rnn_vs_best_baseline"] = out["mpjpe_mm"]["rnn_br"] / baselines
+    with_grouped = min(baselines, out["mpjpe_mm"]["linear_grouped_cv"])
+    out["best_baseline_with_grouped_linear_mm"] = with_grouped
     return out
+
+
+def folds(recordings):
+    """Every held-out split: one per participant, or 5 folds of sources without ids."""
+    if all(r.participants for r in recordings):
+        people = sorted({p for r in recordings for p in r.participants})
+        for p in people:
+            test = [r for r in recordings if p in r.participants]
+            train = [r for r in recordings if p not in r.participants]
+            if test and train:
+                yield p, train, test
+        return
+    order = sorted(recordings, key=lambda r: r.source)
+    for k in range(5):
+        test = order[k::5]
+        train = [r for i, r in enumerate(order) if i % 5 != k]
+        yield f"fold{k}", train, test
+
+
+def errors_mm(predictor, recordings):
+    return np.concatenate(
+        [
+            1000.0
+            * np.linalg.norm(
+                predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
+            ).ravel()
+            for r in recordings
+        ]
+    )
+
+
+def run_all_folds(data, dataset, interaction, base, rnn_epochs):
+    """Every participant held out in turn: the MPJPE pooled over all held-out frames."""
+    recordings = load_dataset(data, interaction, [dataset])
+    pooled: dict[str, list] = {}
+    per_fold = {}
+    for name, train, test in folds(recordings):
+        fnn = fit_interaction_model(train, replace(base, net="fnn"))
+        rnn = fit_interaction_model(train, replace(base, net="rnn", epochs=rnn_epochs))
+        predictors = {
+            "fnn_lm": fnn,
+            "rnn_br": rnn,
+            "linear": LinearBaseline(fnn, train),
+            "linear_grouped_cv": LinearBaseline(fnn, train, alpha=fnn.metadata["ridge_alpha"]),
+            "mean_pose": MeanPoseBaseline(fnn, train),
+            "time_mean": SkeletonBaseline(TimeMeanBaseline.fit(train)),
+        }
+        per_fold[name] = {}
+        for key, predictor in predictors.items():
+            e = errors_mm(predictor, test)
+            pooled.setdefault(key, []).append(e)
+            per_fold[name][key] = round(float(e.mean()), 1)
+    mean = {k: float(np.concatenate(v).mean()) for k, v in pooled.items()}
+    best = min(mean[k] for k in ("linear", "mean_pose", "time_mean"))
+    wins = {
+        net: sum(
+            f[net] <= min(f["linear"], f["mean_pose"], f["time_mean"]) for f in per_fold.values()
+        )
+        for net in ("fnn_lm", "rnn_br")
+    }
+    return {
+        "folds": len(per_fold),
+        "pooled_mpjpe_mm": mean,
+        "best_baseline_mm": best,
+        "fnn_vs_best_baseline": mean["fnn_lm"] / best,
+        "rnn_vs_best_baseline": mean["rnn_br"] / best,
+        "folds_where_net_is_at_least_as_good_as_every_baseline": wins,
+        "per_fold_mm": per_fold,
+    }
 
 
 def main(argv=None) -> int:
@@ -192,10 +291,15 @@ def main(argv=None) -> int:
     parser.add_argument("--hidden", type=int, default=10, help="tanh units")
     parser.add_argument("--fnn-trainer", default="lm", choices=("lm", "br"), help="FNN trainer")
     parser.add_argument(
-        "--shortcut", choices=("ridge", "none"), help="linear shortcut (default: per trainer)"
+        "--shortcut", choices=("blend", "ridge", "none"), help="net and linear map (default blend)"
     )
     parser.add_argument(
         "--train-extra", nargs="+", default=[], help="datasets added whole to training"
+    )
+    parser.add_argument(
+        "--all-folds",
+        action="store_true",
+        help="also hold out every participant in turn (K3HI: 5 folds) and pool the MPJPE",
     )
     args = parser.parse_args(argv)
     if not (args.data / "MANIFEST.tsv").is_file():
@@ -223,7 +327,7 @@ def main(argv=None) -> int:
         "rnn_epochs": 20 if args.quick else args.rnn_epochs,
         "hidden": args.hidden,
         "fnn_trainer": args.fnn_trainer,
-        "shortcut": args.shortcut or "default (ridge for lm/adam, none for br)",
+        "shortcut": args.shortcut or "default (blend)",
         "train_extra": args.train_extra,
         "cases": {},
     }
@@ -238,6 +342,10 @@ def main(argv=None) -> int:
             args.train_extra,
             args.fnn_trainer,
         )
+        if args.all_folds:
+            report["cases"][case]["all_folds"] = run_all_folds(
+                args.data, dataset, interaction, base, report["rnn_epochs"]
+            )
     print(json.dumps(report, indent=2))
     return 0
 
