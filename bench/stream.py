@@ -133,14 +133,14 @@ class Producer:
             self.streamer.set_target(target)
 
 
-def _config(rate: float, args: argparse.Namespace) -> StreamerConfig:
+def _config(rate: float, args: argparse.Namespace, priority: int | None = None) -> StreamerConfig:
     return StreamerConfig(
         rate_hz=rate,
         background_reads=True,
         spin=args.spin / 1e3,
         switch_interval=args.switch_interval / 1e3 if args.switch_interval > 0 else None,
         freeze_gc=not args.no_freeze_gc,
-        realtime_priority=args.realtime_priority,
+        realtime_priority=priority,
     )
 
 
@@ -148,11 +148,13 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def _run_fixed(url: str, rate: float, args: argparse.Namespace, telemetry_path: Path) -> dict:
+def _run_fixed(
+    url: str, rate: float, args: argparse.Namespace, telemetry_path: Path, priority: int | None
+) -> dict:
     load_before = _load()
     session = Session(timeout=2.0).connect(url, timeout=5.0)
     telemetry = TelemetryWriter(telemetry_path, JOINT_NAMES, rate)
-    streamer = Streamer(MotionSink(session), _config(rate, args), telemetry)
+    streamer = Streamer(MotionSink(session), _config(rate, args, priority), telemetry)
     producer = Producer(streamer)
     producer.thread.start()
     streamer.start()
@@ -327,11 +329,15 @@ def main() -> None:
     )
     parser.add_argument("--no-freeze-gc", action="store_true", help="leave the GC unfrozen")
     parser.add_argument(
-        "--realtime-priority", type=int, default=None, help="SCHED_FIFO priority of the tick"
+        "--realtime-priority",
+        type=int,
+        default=10,
+        help="SCHED_FIFO priority of the tick in the extra fixed_rate_realtime run (0: no run)",
     )
     args = parser.parse_args()
 
-    total = args.duration * 2 * len(args.rates) + 30.0
+    priority_rt = args.realtime_priority or None
+    total = args.duration * (3 if priority_rt else 2) * len(args.rates) + 30.0
     probes = _start_probes(args, total)
     results: dict = {
         "duration_s": args.duration,
@@ -339,7 +345,7 @@ def main() -> None:
             "spin_ms": args.spin,
             "switch_interval_ms": args.switch_interval or 5.0,
             "freeze_gc": not args.no_freeze_gc,
-            "realtime_priority": args.realtime_priority,
+            "realtime_priority_of_fixed_rate_realtime": args.realtime_priority or None,
         },
         "rates": {},
     }
@@ -349,15 +355,20 @@ def main() -> None:
         mock_robot = admin.service("MockRobot")
         admin.service("ALMotion").wakeUp(_timeout=30.0)
         for rate in args.rates:
-            mock_robot.reset()
-            fixed = _run_fixed(mock.url, rate, args, Path(tmp) / f"{rate}.telemetry")
-            fixed_violations = len(mock_robot.getViolations(0))
+            pacers = {}
+            for name, priority in [("fixed_rate", None), ("fixed_rate_realtime", priority_rt)]:
+                if name == "fixed_rate_realtime" and priority_rt is None:
+                    continue
+                mock_robot.reset()
+                path = Path(tmp) / f"{rate}-{name}.telemetry"
+                run = _run_fixed(mock.url, rate, args, path, priority)
+                pacers[name] = (run, len(mock_robot.getViolations(0)), True)
             mock_robot.reset()
             limiter = _run_rate_limiter(
                 mock.url, rate, args, Path(tmp) / f"{rate}-limiter.telemetry"
             )
-            limiter_violations = len(mock_robot.getViolations(0))
-            runs.append((rate, fixed, fixed_violations, limiter, limiter_violations))
+            pacers["rate_limiter"] = (limiter, len(mock_robot.getViolations(0)), False)
+            runs.append((rate, pacers))
         admin.close()
     reports = []
     for probe in probes:
@@ -369,14 +380,17 @@ def main() -> None:
     stalls = np.array([g for r in per_cpu for g in r["stalls"]], dtype=float).reshape(-1, 2)
     legacy = np.array(legacy_report or [], dtype=float).reshape(-1, 2)
     pad = args.stall_pad / 1e3
-    for rate, fixed, fixed_violations, limiter, limiter_violations in runs:
-        fixed_stats = _stats(fixed, stalls, legacy, pad, skipped_counted=True)
-        fixed_stats["robot_violations"] = fixed_violations
-        limiter_stats = _stats(limiter, stalls, legacy, pad, skipped_counted=False)
-        limiter_stats["robot_violations"] = limiter_violations
-        limiter_stats["drift_ticks"] = limiter_stats["ticks_sent"] - limiter_stats["nominal_ticks"]
-        results["rates"][f"{rate:.3f}"] = {"fixed_rate": fixed_stats, "rate_limiter": limiter_stats}
-    window = (min(r[1]["start"] for r in runs), max(r[3]["end"] for r in runs))
+    for rate, pacers in runs:
+        per_pacer = {}
+        for name, (run, violations, fixed) in pacers.items():
+            stats = _stats(run, stalls, legacy, pad, skipped_counted=fixed)
+            stats["robot_violations"] = violations
+            if not fixed:
+                stats["drift_ticks"] = stats["ticks_sent"] - stats["nominal_ticks"]
+            per_pacer[name] = stats
+        results["rates"][f"{rate:.3f}"] = per_pacer
+    every = [run for _, pacers in runs for run, _, _ in pacers.values()]
+    window = (min(r["start"] for r in every), max(r["end"] for r in every))
     results["machine_stalls"] = {
         "threshold_ms": args.stall_threshold,
         "probe_sleep_ms": args.probe_sleep,

@@ -193,3 +193,18 @@ def test_bad_realtime_settings_are_refused(kwargs, message):
 def test_tune_current_thread_refuses_a_bad_priority_with_the_value():
     with pytest.raises(RealtimeError, match="got 1000"):
         tune_current_thread(priority=1000)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["--realtime-priority", "0"], "realtime priority"), (["--cpu", "-1"], "cpu affinity")],
+)
+def test_stream_cli_refuses_bad_realtime_options_before_connecting(tmp_path, capsys, args, message):
+    from launch.cli import main
+
+    targets = tmp_path / "targets.csv"
+    targets.write_text("time,HeadYaw\n0.0,0.1\n0.1,0.2\n")
+    # the port is never dialled: the options are refused first
+    code = main(["stream", str(targets), "--robot", "tcp://127.0.0.1:9", *args])
+    assert code == 2
+    assert message in capsys.readouterr().err

@@ -57,6 +57,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-blend-at-end", action="store_true", help="at the end, hold instead of StandInit"
     )
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        help="SCHED_FIFO priority 1-99 for the tick thread (needs root/CAP_SYS_NICE; refused:"
+        " a warning, normal priority)",
+    )
+    parser.add_argument(
+        "--cpu", type=int, nargs="+", help="CPU numbers the tick thread may run on (default any)"
+    )
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -93,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
             smoothing=args.smooth,
             background_reads=True,
             safety=SafetyConfig(margin=args.margin, velocity_scale=args.velocity_scale),
+            realtime_priority=args.realtime_priority,
+            cpu_affinity=tuple(args.cpu) if args.cpu else None,
         )
     except (TargetFileError, RobotError) as exc:
         raise CliError(str(exc)) from None
@@ -159,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
             )
         except RobotError as exc:
             raise CliError(f"cannot start streaming to {args.robot}: {exc}") from None
-        streamer.start()
+        streamer.start()  # a refused --realtime-priority/--cpu is logged (stderr)
         t0 = time.monotonic() - trajectory.times[0]
         for t, row in zip(trajectory.times, trajectory.angles, strict=True):
             while not (interrupted.is_set() or streamer.done):
