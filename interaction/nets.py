@@ -14,8 +14,8 @@ the least-squares problem the trainers (:mod:`interaction.train_lm`,
 :mod:`interaction.train_br`, :mod:`interaction.train_adam`) work on: the errors ``e(w)``
 and their Jacobian ``J = de/dw`` over the flattened weight vector ``w``. The Jacobian
 is written out for the feed-forward net and propagated forward through time for the
-Elman net (the Jacobian through time, unrolled over each training sequence); both are
-checked against ``torch.func.jacrev``.
+Elman net (the Jacobian through time, unrolled over each training sequence, in
+:mod:`interaction.elman_terms`); both are checked against ``torch.func.jacrev``.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, jacrev
 
+from interaction.elman_terms import ElmanWeights, TimeMajorBatch
 from interaction.exceptions import InteractionError
 
 NET_KINDS = ("fnn", "rnn")
@@ -251,7 +252,9 @@ class SequenceObjective:
     Errors are ``e = output - target`` over every (sequence, frame, output) element of
     the training set, in scaled units. A feed-forward net treats frames as independent
     samples; an Elman net runs over each sequence from a zero state, so its Jacobian is
-    taken through time. Sequences of unequal length are padded and masked.
+    taken through time (:mod:`interaction.elman_terms`). For the torch reference paths
+    (:meth:`torch_errors`, :meth:`autodiff_errors_and_jacobian`) sequences of unequal
+    length are padded and masked.
 
     Attributes:
         n_weights: Length of the weight vector ``w``.
@@ -290,6 +293,17 @@ class SequenceObjective:
         self._train = self._pack(inputs, targets, "training")
         self._val = self._pack(val_inputs, val_targets, "validation") if val_inputs else None
         self.n_errors = int(self._train[2].sum().item()) * self._train[1].shape[-1]
+        self._elman: TimeMajorBatch | None = None
+        self._elman_val: TimeMajorBatch | None = None
+        self._elman_order: np.ndarray | None = None
+        if self.kind == "rnn":
+            n_h = net.hidden.out_features
+            self._elman = TimeMajorBatch(inputs, targets, n_h)
+            self._elman_order = self._elman.flat_order()
+            # Flat index into the internal JᵀJ of each (row, column) in flat_weights order.
+            self._elman_pairs = self._elman_order[:, None] * self.n_weights + self._elman_order
+            if val_inputs:
+                self._elman_val = TimeMajorBatch(val_inputs, val_targets, n_h)
 
     def _pack(self, inputs, targets, what: str):
         if len(inputs) != len(targets):
@@ -331,25 +345,31 @@ class SequenceObjective:
 
     def errors(self, w: np.ndarray) -> np.ndarray:
         """Training errors ``e(w)``, shape (n_errors,)."""
-        return self._errors_np(np.asarray(w, dtype=np.float64), self._train)
+        w = np.asarray(w, dtype=np.float64)
+        if self._elman is not None:
+            return self._elman.errors(self._elman_weights(w))
+        return self._fnn_errors_np(w, self._train)
 
-    def _errors_np(self, w: np.ndarray, packed) -> np.ndarray:
-        # The same forward pass as the torch modules, in numpy (cheaper per call).
-        x, y, mask = (t.numpy() for t in packed)
+    def _fnn_errors_np(self, w: np.ndarray, packed) -> np.ndarray:
+        # The same forward pass as the torch module, in numpy (cheaper per call).
+        x, y, _ = (t.numpy() for t in packed)
+        p = self._arrays(w)
+        h = np.tanh(x @ p["hidden.weight"].T + p["hidden.bias"])
+        return (h @ p["output.weight"].T + p["output.bias"] - y).reshape(-1)
+
+    def _arrays(self, w: np.ndarray) -> dict[str, np.ndarray]:
         chunks = np.split(w, np.cumsum(self._sizes)[:-1])
-        p = {n: c.reshape(s) for n, c, s in zip(self._names, chunks, self._shapes, strict=True)}
-        drive = x @ p["hidden.weight"].T + p["hidden.bias"]
-        if self.kind == "fnn":
-            h = np.tanh(drive)
-        else:
-            h = np.empty_like(drive)
-            state = np.zeros(drive.shape[::2])
-            rec_t = p["recurrent.weight"].T
-            for t in range(drive.shape[1]):
-                state = np.tanh(drive[:, t] + state @ rec_t)
-                h[:, t] = state
-        out = h @ p["output.weight"].T + p["output.bias"]
-        return (out - y)[mask].reshape(-1)
+        return {n: c.reshape(s) for n, c, s in zip(self._names, chunks, self._shapes, strict=True)}
+
+    def _elman_weights(self, w: np.ndarray) -> ElmanWeights:
+        p = self._arrays(w)
+        return ElmanWeights(
+            p["hidden.weight"],
+            p["hidden.bias"],
+            p["recurrent.weight"],
+            p["output.weight"],
+            p["output.bias"],
+        )
 
     def errors_and_jacobian(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Training errors and ``J = de/dw`` of shape (n_errors, n_weights).
@@ -381,120 +401,14 @@ class SequenceObjective:
         blocks = (d_w1.reshape(n, n_out, -1), d_pre, d_w2.reshape(n, n_out, -1), d_b2)
         return e.numpy(), torch.cat(blocks, dim=2).reshape(n * n_out, -1).numpy()
 
-    def _rnn_sensitivities(self, w: np.ndarray):
-        """Forward pass with sensitivities of the Elman net, over the valid frames.
-
-        Returns ``(err, g, h)``: errors (N, n_out); ``g[n, o, q] = d y_o / d theta_q``
-        for the hidden-layer parameters theta in the (unit j2, input k) layout, k over
-        ``[x, 1, h_prev]`` (N, n_out, n_h * n_k); and the hidden states (N, n_h). The
-        output layer's derivatives are ``[h, 1]`` per output, so they are not stored.
-        """
-        # numpy, not torch: at these sizes the per-call overhead is the whole cost.
-        x, y, mask = (t.numpy() for t in self._train)
-        chunks = np.split(w, np.cumsum(self._sizes)[:-1])
-        p = {n: c.reshape(s) for n, c, s in zip(self._names, chunks, self._shapes, strict=True)}
-        w_in, b_in = p["hidden.weight"], p["hidden.bias"]
-        rec, w_out, b_out = p["recurrent.weight"], p["output.weight"], p["output.bias"]
-        n_seq, n_t, n_in = x.shape
-        n_h, n_out = rec.shape[0], w_out.shape[0]
-        n_k = n_in + 1 + n_h
-        # sens[j, b, j2 * n_k + k] = d h[b, j] / d theta[j2, k], carried through time in
-        # two buffers, unit-major so each step is one plain matrix product over all
-        # sequences; own[j, b, k] views the j2 == j entries (a unit's own parameters).
-        n_q = n_h * n_k
-        buffers = np.zeros((2, n_h, n_seq, n_q))
-        step = buffers.strides
-        own = [
-            np.lib.stride_tricks.as_strided(
-                buffers[i], (n_h, n_seq, n_k), (step[1] + n_k * step[3], step[2], step[3])
-            )
-            for i in (0, 1)
-        ]
-        flat = [buffers[i].reshape(n_h, n_seq * n_q) for i in (0, 1)]
-        g_time = np.empty((n_t, n_out, n_seq, n_q))
-        hidden = np.empty((n_seq, n_t, n_h))
-        # u[b, t] = [x_t, 1, h_{t-1}]: what each unit's parameters multiply at step t.
-        u = np.zeros((n_seq, n_t, n_k))
-        u[:, :, :n_in] = x
-        u[:, :, n_in] = 1.0
-        drive = x @ w_in.T + b_in
-        h = np.zeros((n_seq, n_h))
-        for t in range(n_t):
-            u[:, t, n_in + 1 :] = h
-            h = np.tanh(drive[:, t] + h @ rec.T)
-            new, old = (t + 1) % 2, t % 2
-            np.matmul(rec, flat[old], out=flat[new])
-            own[new] += u[None, :, t, :]
-            buffers[new] *= (1.0 - h * h).T[:, :, None]
-            np.matmul(w_out, flat[new], out=g_time[t].reshape(n_out, n_seq * n_q))
-            hidden[:, t] = h
-        g = g_time.transpose(2, 0, 1, 3)
-        hidden, g = hidden[mask], g[mask]
-        err = hidden @ w_out.T + b_out - y[mask]
-        return err, g, hidden
-
     def _rnn_errors_and_jacobian(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        err, g, hidden = self._rnn_sensitivities(w)
-        n, n_out = err.shape
-        v = np.concatenate([hidden, np.ones((n, 1))], axis=1)
-        jac = np.zeros((n, n_out, g.shape[2] + n_out * v.shape[1]))
-        jac[:, :, : g.shape[2]] = g
-        for o in range(n_out):
-            start = g.shape[2] + o * v.shape[1]
-            jac[:, o, start : start + v.shape[1]] = v
-        jac = jac.reshape(n * n_out, -1)
-        return err.reshape(-1), jac[:, self._rnn_order(hidden.shape[1], n_out)]
+        e, jac = self._elman.jacobian(self._elman_weights(w))
+        return e, jac[:, self._elman_order]
 
     def _rnn_normal_equations(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        # J's output-layer columns are [h, 1] per output: their products with each other
-        # and with the hidden-layer columns are formed blockwise, never the whole of J.
-        err, g, hidden = self._rnn_sensitivities(w)
-        n, n_out = err.shape
-        n_q = g.shape[2]
-        v = np.concatenate([hidden, np.ones((n, 1))], axis=1)
-        n_v = v.shape[1]
-        flat_g = g.reshape(n * n_out, n_q)
-        size = n_q + n_out * n_v
-        jj = np.zeros((size, size))
-        je = np.empty(size)
-        jj[:n_q, :n_q] = flat_g.T @ flat_g
-        je[:n_q] = flat_g.T @ err.reshape(-1)
-        vv = v.T @ v
-        for o in range(n_out):
-            cols = slice(n_q + o * n_v, n_q + (o + 1) * n_v)
-            cross = g[:, o, :].T @ v
-            jj[:n_q, cols] = cross
-            jj[cols, :n_q] = cross.T
-            jj[cols, cols] = vv
-            je[cols] = v.T @ err[:, o]
-        order = self._rnn_order(hidden.shape[1], n_out)
-        return err.reshape(-1), jj[np.ix_(order, order)], je[order]
-
-    def _rnn_order(self, n_h: int, n_out: int) -> np.ndarray:
-        """Internal column (hidden (j2, k) layout, then ``[h, 1]`` per output) of each
-        :func:`flat_weights` entry."""
-        n_in = self.net.hidden.in_features
-        n_q = n_h * (n_in + 1 + n_h)
-        hidden = self._rnn_columns(n_in, n_h, n_out)[:n_q]
-        o, j = np.meshgrid(np.arange(n_out), np.arange(n_h), indexing="ij")
-        weights = (n_q + o * (n_h + 1) + j).ravel()
-        biases = n_q + np.arange(n_out) * (n_h + 1) + n_h
-        return np.concatenate([hidden, weights, biases])
-
-    def _rnn_columns(self, n_in: int, n_h: int, n_out: int) -> np.ndarray:
-        """Permutation from the (j2, k) sensitivity layout to :func:`flat_weights` order."""
-        n_k = n_in + 1 + n_h
-        j2, k = np.meshgrid(np.arange(n_h), np.arange(n_k), indexing="ij")
-        flat = np.where(
-            k < n_in,
-            j2 * n_in + k,
-            np.where(k == n_in, n_h * n_in + j2, n_h * n_in + n_h + j2 * n_h + (k - n_in - 1)),
-        ).ravel()
-        n_hidden_params = n_h * n_k
-        order = np.empty(n_hidden_params, dtype=np.int64)
-        order[flat] = np.arange(n_hidden_params)
-        tail = np.arange(n_hidden_params, n_hidden_params + n_out * n_h + n_out)
-        return np.concatenate([order, tail])
+        terms = self._elman.gauss_newton_terms(self._elman_weights(w))
+        # One gather (measured 4x faster than np.ix_ on these sizes).
+        return terms.errors, terms.jtj.take(self._elman_pairs), terms.jte[self._elman_order]
 
     def normal_equations(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Errors, ``JᵀJ`` and ``Jᵀe`` at ``w`` (what trainlm and trainbr use).
@@ -572,4 +486,7 @@ class SequenceObjective:
         """Validation errors, or None without validation data."""
         if self._val is None:
             return None
-        return self._errors_np(np.asarray(w, dtype=np.float64), self._val)
+        w = np.asarray(w, dtype=np.float64)
+        if self._elman_val is not None:
+            return self._elman_val.errors(self._elman_weights(w))
+        return self._fnn_errors_np(w, self._val)

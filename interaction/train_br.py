@@ -83,6 +83,23 @@ def _beta(n_errors: int, gamma: float, sse: float) -> float:
     return beta if beta > 0 else 1.0
 
 
+def inverse_trace(jj: np.ndarray, damping: float) -> float:
+    """``trace((jj + damping I)⁻¹)`` of a symmetric ``jj``.
+
+    By the Cholesky factor ``L``: the trace is ``‖L⁻¹‖²`` (Frobenius), a triangular
+    inverse instead of a general one. A matrix that is not numerically positive
+    definite falls back to the general inverse (as MATLAB's ``inv`` would).
+    """
+    a = torch.from_numpy(np.array(jj, dtype=np.float64))
+    a.diagonal().add_(damping)
+    factor, info = torch.linalg.cholesky_ex(a)
+    if int(info) != 0:
+        return float(torch.linalg.inv(a).trace())
+    identity = torch.eye(a.shape[0], dtype=torch.float64)
+    inverse_factor = torch.linalg.solve_triangular(factor, identity, upper=False)
+    return float(torch.sum(inverse_factor * inverse_factor))
+
+
 def train_br(
     problem: LeastSquaresProblem,
     w0: np.ndarray,
@@ -150,8 +167,9 @@ def _train_br(
             reason = ""
         if reason:
             break
+        scaled_jj, gradient_f = beta * jj, beta * je + alpha * w
         while mu <= cfg.mu_max:
-            dw = damped_step(beta * jj, beta * je + alpha * w, mu + alpha)
+            dw = damped_step(scaled_jj, gradient_f, mu + alpha)
             if dw is not None:
                 w_new = w + dw
                 e_new = problem.errors(w_new)
@@ -165,8 +183,7 @@ def _train_br(
         if mu <= cfg.mu_max:
             e, jj, je = gauss_newton_terms(problem, w)
             sse, ssw = float(e @ e), float(w @ w)
-            hessian = beta * jj + alpha * np.eye(n_w)
-            gamma = n_w - alpha * float(torch.linalg.inv(torch.from_numpy(hessian)).trace())
+            gamma = n_w - alpha * inverse_trace(beta * jj, alpha)
             alpha = _alpha(gamma, ssw)
             beta = _beta(n_e, gamma, sse)
             objective = beta * sse + alpha * ssw

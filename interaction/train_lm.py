@@ -183,7 +183,8 @@ def damped_step(jj: np.ndarray, rhs: np.ndarray, damping: np.ndarray | float) ->
     the step is rejected and the damping raised. A reciprocal condition number below
     machine precision counts as singular as well.
     """
-    a = torch.from_numpy(jj + damping * np.eye(jj.shape[0]))
+    a = torch.from_numpy(np.array(jj, dtype=np.float64))
+    a.diagonal().add_(torch.as_tensor(damping, dtype=torch.float64))
     factor, info = torch.linalg.cholesky_ex(a)
     if int(info) != 0:
         return None

@@ -1,0 +1,319 @@
+"""The Elman net's errors, Jacobian and Gauss–Newton terms, by forward sensitivities.
+
+The Jacobian of an Elman net over whole sequences is propagated forward through time
+(real-time recurrent learning, Williams & Zipser 1989; MATLAB's dynamic backpropagation
+for ``layrecnet``): the sensitivity of each hidden state to each hidden-layer weight is
+carried from step to step. The exact Jacobian, not a truncation.
+
+:class:`TimeMajorBatch` stores the sequences for that recursion:
+
+* Sorted longest first and stored step by step (time-major), so at step t the sequences
+  still running are a prefix of the batch: no step computes padding, and each step is
+  one matrix product over all running sequences.
+* The output-layer sensitivities of the hidden-layer weights are written straight into
+  one (output, frame, parameter) array whose Gram matrix is ``JᵀJ``'s hidden block (one
+  symmetric rank-k product); the output layer's own columns are ``[h, 1]`` per output,
+  so their blocks of ``JᵀJ`` are formed from the hidden states alone.
+* The work buffers are allocated once and reused by every call (not thread-safe).
+
+Errors come back in the caller's order: sequence by sequence, frame by frame, then
+output (the order of :meth:`interaction.nets.SequenceObjective.errors`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from interaction.exceptions import InteractionError
+
+
+@dataclass(frozen=True)
+class ElmanWeights:
+    """The Elman net's weights as arrays (views of the flat vector).
+
+    Attributes:
+        w_in: Input weights, (n_h, n_in).
+        b_in: Hidden biases, (n_h,).
+        rec: Recurrent weights, (n_h, n_h).
+        w_out: Output weights, (n_out, n_h).
+        b_out: Output biases, (n_out,).
+    """
+
+    w_in: np.ndarray
+    b_in: np.ndarray
+    rec: np.ndarray
+    w_out: np.ndarray
+    b_out: np.ndarray
+
+
+@dataclass(frozen=True)
+class GaussNewtonTerms:
+    """Errors and Gauss–Newton terms in the internal column layout.
+
+    Internal columns: the hidden-layer parameters in (unit j2, input k) layout with k over
+    ``[x, 1, h_prev]``, then ``[h, 1]`` per output (see :meth:`TimeMajorBatch.flat_order`).
+
+    Attributes:
+        errors: Errors in the caller's order, (n_frames * n_out,).
+        jtj: ``JᵀJ``, (n_w, n_w).
+        jte: ``Jᵀe``, (n_w,).
+    """
+
+    errors: np.ndarray
+    jtj: np.ndarray
+    jte: np.ndarray
+
+
+class TimeMajorBatch:
+    """Training sequences of one Elman net, sorted by length and stored step by step.
+
+    Attributes:
+        n_frames: Number of (sequence, frame) samples.
+        n_steps: Length of the longest sequence.
+    """
+
+    def __init__(
+        self, inputs: Sequence[np.ndarray], targets: Sequence[np.ndarray], n_hidden: int
+    ) -> None:
+        """Pack sequences for a net with ``n_hidden`` units.
+
+        Args:
+            inputs: Sequences of scaled windows, each (T_i, n_in); at least one frame in all.
+            targets: Matching scaled targets, each (T_i, n_out).
+            n_hidden: The net's number of tanh units.
+
+        Raises:
+            InteractionError: No frames, or inputs and targets of different lengths.
+        """
+        if len(inputs) == 0 or len(inputs) != len(targets):
+            raise InteractionError(
+                f"an Elman batch needs matching non-empty input and target sequences, "
+                f"got {len(inputs)} and {len(targets)}"
+            )
+        lengths = np.array([len(x) for x in inputs])
+        if lengths.max() < 1 or any(len(y) != n for y, n in zip(targets, lengths, strict=True)):
+            raise InteractionError(
+                f"an Elman batch needs at least one frame and targets as long as their "
+                f"inputs, got input lengths {lengths.tolist()} and target lengths "
+                f"{[len(y) for y in targets]}"
+            )
+        n_in, n_out = inputs[0].shape[1], targets[0].shape[1]
+        by_length = np.argsort(-lengths, kind="stable")
+        rank = np.empty_like(by_length)
+        rank[by_length] = np.arange(by_length.size)
+        self.n_steps = int(lengths.max())
+        # active[t]: sequences still running at step t; they are ranks 0 .. active[t] - 1.
+        active = (lengths[None, :] > np.arange(self.n_steps)[:, None]).sum(axis=1)
+        self._starts = np.concatenate([[0], np.cumsum(active)]).astype(np.int64)
+        self._active = active.astype(np.int64)
+        self.n_frames = int(self._starts[-1])
+        # Row of frame t of sequence i, in the caller's (sequence, frame) order.
+        self._rows = np.concatenate(
+            [self._starts[:n] + rank[i] for i, n in enumerate(lengths)]
+        ).astype(np.int64)
+        self._x = np.empty((self.n_frames, n_in))
+        self._x[self._rows] = np.concatenate(inputs)
+        self._y = np.empty((self.n_frames, n_out))
+        self._y[self._rows] = np.concatenate(targets)
+        # Each row's previous step of the same sequence (a zero row for t = 0).
+        previous = np.full(self.n_frames, self.n_frames, dtype=np.int64)
+        for t in range(1, self.n_steps):
+            n = self._active[t]
+            previous[self._starts[t] : self._starts[t] + n] = self._starts[t - 1] + np.arange(n)
+        self._previous = previous
+        self._n_seq = int(active[0])
+        self._n_in, self._n_h, self._n_out = n_in, int(n_hidden), n_out
+        self._n_k = n_in + 1 + self._n_h
+        self._plan: _SensitivityPlan | None = None
+        self._cached: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def n_errors(self) -> int:
+        """Number of error elements (frames times outputs)."""
+        return self.n_frames * self._n_out
+
+    def _work(self) -> _SensitivityPlan:
+        # Allocated on first use only: errors() alone needs none of it.
+        if self._plan is None:
+            self._plan = _SensitivityPlan(self)
+        return self._plan
+
+    def hidden_states(self, p: ElmanWeights) -> np.ndarray:
+        """Hidden states, (n_frames, n_h), time-major rows, from a zero state (read-only).
+
+        The last result is kept: a trainer evaluates the errors at a trial step and then,
+        if it accepts it, the Jacobian at the same weights.
+        """
+        key = np.concatenate([p.w_in.ravel(), p.b_in, p.rec.ravel()])
+        if self._cached is not None and np.array_equal(self._cached[0], key):
+            return self._cached[1]
+        h = self._x @ p.w_in.T
+        h += p.b_in
+        starts, active = self._starts, self._active
+        feedback = np.empty((self._n_seq, self._n_h))
+        for t in range(self.n_steps):
+            rows = slice(starts[t], starts[t + 1])
+            if t:
+                n = active[t]
+                np.matmul(h[starts[t - 1] : starts[t - 1] + n], p.rec.T, out=feedback[:n])
+                h[rows] += feedback[:n]
+            np.tanh(h[rows], out=h[rows])
+        h.setflags(write=False)
+        self._cached = (key, h)
+        return h
+
+    def errors(self, p: ElmanWeights) -> np.ndarray:
+        """Errors ``output - target`` in the caller's order, (n_frames * n_out,)."""
+        h = self.hidden_states(p)
+        err = h @ p.w_out.T
+        err += p.b_out - self._y
+        return err[self._rows].reshape(-1)
+
+    def _sensitivities(self, p: ElmanWeights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Time-major errors (N, n_out), hidden states (N, n_h) and, in a work buffer,
+        ``g[o, n, q] = d y[n, o] / d theta[q]`` over the hidden-layer parameters."""
+        plan = self._work()
+        h = self.hidden_states(p)
+        err = h @ p.w_out.T
+        err += p.b_out - self._y
+        plan.h_prev[: self.n_frames] = h
+        plan.u[:, self._n_in + 1 :] = plan.h_prev[self._previous]
+        np.subtract(1.0, (h * h).T, out=plan.slope[:, :, 0])
+        plan.rec.copy_(torch.from_numpy(p.rec))
+        plan.w_out.copy_(torch.from_numpy(p.w_out))
+        rec, w_out = plan.rec, plan.w_out
+        # The per-step products in torch: single-threaded under the trainers'
+        # torch_threads(1), where numpy's BLAS may split each small product over cores.
+        for step in plan.steps:
+            if step.old is None:
+                step.new.zero_()
+            else:
+                torch.mm(rec, step.old, out=step.new_2d)
+            np.add(step.own, step.u, out=step.own)
+            step.new.mul_(step.slope)
+            torch.mm(w_out, step.new_2d, out=step.g)
+        return err, h, plan.g
+
+    def gauss_newton_terms(self, p: ElmanWeights) -> GaussNewtonTerms:
+        """Errors, ``JᵀJ`` and ``Jᵀe`` in the internal column layout."""
+        err, h, g = self._sensitivities(p)
+        n, n_out = err.shape
+        n_q = g.shape[2]
+        v = np.empty((n, self._n_h + 1))
+        v[:, :-1], v[:, -1] = h, 1.0
+        n_v = v.shape[1]
+        g_rows = g.reshape(n_out * n, n_q)
+        size = n_q + n_out * n_v
+        jtj = np.empty((size, size))
+        jte = np.empty(size)
+        jtj[:n_q, :n_q] = g_rows.T @ g_rows  # numpy forms Aᵀ A by a symmetric rank-k product
+        # J's output-layer columns are [h, 1] for their own output, 0 for the others: their
+        # products with the hidden-layer columns, and Jᵀe's hidden part, in one pass over g.
+        left = np.empty((n_out, n, n_v + 1))
+        left[:, :, :n_v] = v
+        left[:, :, n_v] = err.T
+        cross = np.matmul(left.transpose(0, 2, 1), g)  # (n_out, n_v + 1, n_q)
+        jte[:n_q] = cross[:, n_v].sum(axis=0)
+        vv = v.T @ v
+        ve = v.T @ err  # (n_v, n_out)
+        jtj[n_q:, n_q:] = 0.0
+        for o in range(n_out):
+            cols = slice(n_q + o * n_v, n_q + (o + 1) * n_v)
+            jtj[cols, :n_q] = cross[o, :n_v]
+            jtj[:n_q, cols] = cross[o, :n_v].T
+            jtj[cols, cols] = vv
+            jte[cols] = ve[:, o]
+        return GaussNewtonTerms(err[self._rows].reshape(-1), jtj, jte)
+
+    def jacobian(self, p: ElmanWeights) -> tuple[np.ndarray, np.ndarray]:
+        """Errors and ``J`` in the internal column layout, rows in the caller's order."""
+        err, h, g = self._sensitivities(p)
+        n, n_out = err.shape
+        n_q = g.shape[2]
+        n_v = self._n_h + 1
+        jac = np.zeros((n, n_out, n_q + n_out * n_v))
+        jac[:, :, :n_q] = g.transpose(1, 0, 2)
+        for o in range(n_out):
+            start = n_q + o * n_v
+            jac[:, o, start : start + self._n_h] = h
+            jac[:, o, start + self._n_h] = 1.0
+        jac = jac[self._rows].reshape(n * n_out, -1)
+        return err[self._rows].reshape(-1), jac
+
+    def flat_order(self) -> np.ndarray:
+        """Internal column of each flat weight (``named_parameters`` order: input weights,
+        hidden biases, recurrent weights, output weights, output biases)."""
+        n_in, n_h, n_out, n_k = self._n_in, self._n_h, self._n_out, self._n_k
+        j2 = np.arange(n_h)[:, None]
+        w_in = (j2 * n_k + np.arange(n_in)).ravel()
+        b_in = np.arange(n_h) * n_k + n_in
+        rec = (j2 * n_k + n_in + 1 + np.arange(n_h)).ravel()
+        n_q, n_v = n_h * n_k, n_h + 1
+        w_out = (n_q + np.arange(n_out)[:, None] * n_v + np.arange(n_h)).ravel()
+        b_out = n_q + np.arange(n_out) * n_v + n_h
+        return np.concatenate([w_in, b_in, rec, w_out, b_out])
+
+
+@dataclass(frozen=True)
+class _Step:
+    """Views of the work buffers that one step of the recursion reads and writes."""
+
+    new: torch.Tensor  # sensitivities at this step, (n_h, n, n_q)
+    new_2d: torch.Tensor  # the same, (n_h, n * n_q)
+    old: torch.Tensor | None  # the previous step's, (n_h, n * n_q); None at t = 0
+    own: np.ndarray  # new[j, b, j * n_k + k] as (n_h, n, n_k)
+    u: np.ndarray  # [x, 1, h_prev] of the step's frames, (n, n_k)
+    slope: torch.Tensor  # 1 - h² of the step's frames, unit-major, (n_h, n, 1)
+    g: torch.Tensor  # output sensitivities of the step's frames, (n_out, n * n_q)
+
+
+class _SensitivityPlan:
+    """Work buffers of :meth:`TimeMajorBatch._sensitivities` and, per step, the views
+    into them (fixed by the sequence lengths, so made once)."""
+
+    def __init__(self, batch: TimeMajorBatch) -> None:
+        n_h, n_k, n_in, n_out = batch._n_h, batch._n_k, batch._n_in, batch._n_out
+        n_q, n_frames, n_seq = n_h * n_k, batch.n_frames, batch._n_seq
+        self.u = np.empty((n_frames, n_k))
+        self.u[:, :n_in] = batch._x
+        self.u[:, n_in] = 1.0
+        self.h_prev = np.zeros((n_frames + 1, n_h))
+        self.slope = np.empty((n_h, n_frames, 1))
+        # sens[i, j, b, j2 * n_k + k] = d h[b, j] / d theta[j2, k] at step t (i = t % 2).
+        self.sens = np.zeros((2, n_h, n_seq, n_q))
+        self.g = np.empty((n_out, n_frames, n_q))
+        self.rec = torch.empty((n_h, n_h), dtype=torch.float64)
+        self.w_out = torch.empty((n_out, n_h), dtype=torch.float64)
+        sens = [torch.from_numpy(self.sens[i]) for i in (0, 1)]
+        slope, g = torch.from_numpy(self.slope), torch.from_numpy(self.g)
+        stride = self.sens.strides
+        # own[i][j, b, k] views sens[i, j, b, j * n_k + k]: each unit's own parameters.
+        own = [
+            np.lib.stride_tricks.as_strided(
+                self.sens[i], (n_h, n_seq, n_k), (stride[1] + n_k * stride[3], stride[2], stride[3])
+            )
+            for i in (0, 1)
+        ]
+        self.steps: list[_Step] = []
+        for t in range(batch.n_steps):
+            n = int(batch._active[t])
+            rows = slice(int(batch._starts[t]), int(batch._starts[t + 1]))
+            i = t % 2
+            new = sens[i][:, :n]
+            # view(), not reshape(): a copy would lose the writes. A leading slice keeps
+            # whole (n, n_q) blocks per row, so these views always exist.
+            self.steps.append(
+                _Step(
+                    new=new,
+                    new_2d=new.view(n_h, n * n_q),
+                    old=sens[1 - i][:, :n].view(n_h, n * n_q) if t else None,
+                    own=own[i][:, :n],
+                    u=self.u[rows],
+                    slope=slope[:, rows],
+                    g=g[:, rows].view(n_out, n * n_q),
+                )
+            )
