@@ -11,8 +11,11 @@ runs for ``--duration`` seconds against the simulated NAO in another process, pa
   :meth:`Streamer.step` runs after each of its wake-ups),
 
 one after the other in the same run, with the same process settings (GIL switch
-interval, frozen GC, optional SCHED_FIFO: ``--switch-interval``, ``--no-freeze-gc``,
-``--realtime-priority``), while **stall probes** watch the machine.
+interval, frozen GC: ``--switch-interval``, ``--no-freeze-gc``), plus a third run,
+``fixed_rate_realtime``: the streamer's tick thread at SCHED_FIFO ``--realtime-priority``
+(10; 0: no such run; ``tuning_warnings`` says if the OS refused it). The producer sends a
+target every 1/30 s, after ``--producer-work`` ms of pure-Python work (0; the model and IK
+hold the GIL that long in the live path), while **stall probes** watch the machine.
 
 Stall probes (the definition used for the ``outside_stalls`` figures): one process per
 CPU, pinned to it (``sched_setaffinity``) and, where the OS allows, at the highest
@@ -115,10 +118,12 @@ finally:
 
 
 class Producer:
-    """The model's stand-in: a new target every 1/30 s (a slow arm and head motion)."""
+    """The model's stand-in: a new target every 1/30 s (a slow arm and head motion),
+    after ``work`` seconds of pure-Python work holding the GIL (the model and IK)."""
 
-    def __init__(self, streamer: Streamer) -> None:
+    def __init__(self, streamer: Streamer, work: float = 0.0) -> None:
         self.streamer = streamer
+        self.work = work
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
@@ -126,6 +131,9 @@ class Producer:
         stand = NAO_V6.posture("StandInit")
         t0 = time.monotonic()
         while not self.stop.wait(1 / 30):
+            busy_until = time.perf_counter() + self.work
+            while time.perf_counter() < busy_until:
+                pass
             t = time.monotonic() - t0
             target = stand.copy()
             target[NAO_V6.index("HeadYaw")] = 0.8 * math.sin(t)
@@ -155,7 +163,7 @@ def _run_fixed(
     session = Session(timeout=2.0).connect(url, timeout=5.0)
     telemetry = TelemetryWriter(telemetry_path, JOINT_NAMES, rate)
     streamer = Streamer(MotionSink(session), _config(rate, args, priority), telemetry)
-    producer = Producer(streamer)
+    producer = Producer(streamer, args.producer_work / 1e3)
     producer.thread.start()
     streamer.start()
     time.sleep(args.duration)
@@ -184,7 +192,7 @@ def _run_rate_limiter(
     telemetry = TelemetryWriter(telemetry_path, JOINT_NAMES, rate)
     streamer = Streamer(MotionSink(session), _config(rate, args), telemetry)
     streamer.start_reader()
-    producer = Producer(streamer)
+    producer = Producer(streamer, args.producer_work / 1e3)
     producer.thread.start()
     limiter = RateLimiter(frequency=rate, name="bench", warn=False)
     start = time.monotonic()
@@ -329,6 +337,9 @@ def main() -> None:
     )
     parser.add_argument("--no-freeze-gc", action="store_true", help="leave the GC unfrozen")
     parser.add_argument(
+        "--producer-work", type=float, default=0.0, help="GIL-holding work per target [ms]"
+    )
+    parser.add_argument(
         "--realtime-priority",
         type=int,
         default=10,
@@ -345,6 +356,7 @@ def main() -> None:
             "spin_ms": args.spin,
             "switch_interval_ms": args.switch_interval or 5.0,
             "freeze_gc": not args.no_freeze_gc,
+            "producer_work_ms": args.producer_work,
             "realtime_priority_of_fixed_rate_realtime": args.realtime_priority or None,
         },
         "rates": {},
