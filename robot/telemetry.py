@@ -257,7 +257,7 @@ class TelemetrySummary:
         missed_ticks: ticks skipped (missed deadlines).
         period_error_p50, period_error_p99, period_error_max: of ``|interval - period x
             ticks in the interval|`` between consecutive commands [s].
-        lateness_p99: 99th percentile of (actual - scheduled) start of a tick [s].
+        lateness_p99: 99th percentile of (send time - scheduled) of a tick [s].
         clamps: ``{joint: {reason: count}}``.
         modes: commands per mode.
         events: count per event kind.
