@@ -11,10 +11,16 @@ carried from step to step. The exact Jacobian, not a truncation.
   still running are a prefix of the batch: no step computes padding, and each step is
   one matrix product over all running sequences.
 * The output-layer sensitivities of the hidden-layer weights are written straight into
-  one (output, frame, parameter) array whose Gram matrix is ``JᵀJ``'s hidden block (one
-  symmetric rank-k product); the output layer's own columns are ``[h, 1]`` per output,
-  so their blocks of ``JᵀJ`` are formed from the hidden states alone.
-* The work buffers are allocated once and reused by every call (not thread-safe).
+  one (output, frame, parameter) array whose Gram matrix is ``JᵀJ``'s hidden block (its
+  upper triangle only, :func:`gram_upper`); the output layer's own columns are ``[h, 1]``
+  per output, so their blocks of ``JᵀJ`` are formed from the hidden states alone.
+* The work buffers, and the per-step views into them, are made once and reused by every
+  call (not thread-safe); the last forward pass is kept for the next call.
+* Every product of the recursion and of ``JᵀJ`` runs in torch, so on the thread count
+  the trainers set (one, :func:`interaction.nets.torch_threads`). numpy's BLAS splits
+  products above a size over every core; on this project's loaded 2-core machine that
+  measured 2-3x slower per trainbr epoch than one thread. A second thread computing
+  ``JᵀJ`` while the recursion runs measured slower too (15.6 vs 12.6 ms).
 
 Errors come back in the caller's order: sequence by sequence, frame by frame, then
 output (the order of :meth:`interaction.nets.SequenceObjective.errors`).
@@ -206,17 +212,16 @@ class TimeMajorBatch:
         v = np.empty((n, self._n_h + 1))
         v[:, :-1], v[:, -1] = h, 1.0
         n_v = v.shape[1]
-        g_rows = g.reshape(n_out * n, n_q)
         size = n_q + n_out * n_v
         jtj = np.empty((size, size))
         jte = np.empty(size)
-        jtj[:n_q, :n_q] = g_rows.T @ g_rows  # numpy forms Aᵀ A by a symmetric rank-k product
+        gram_upper(g.reshape(n_out * n, n_q), out=jtj[:n_q, :n_q])
         # J's output-layer columns are [h, 1] for their own output, 0 for the others: their
         # products with the hidden-layer columns, and Jᵀe's hidden part, in one pass over g.
         left = np.empty((n_out, n, n_v + 1))
         left[:, :, :n_v] = v
         left[:, :, n_v] = err.T
-        cross = np.matmul(left.transpose(0, 2, 1), g)  # (n_out, n_v + 1, n_q)
+        cross = torch.bmm(torch.from_numpy(left).transpose(1, 2), torch.from_numpy(g)).numpy()
         jte[:n_q] = cross[:, n_v].sum(axis=0)
         vv = v.T @ v
         ve = v.T @ err  # (n_v, n_out)
@@ -256,6 +261,23 @@ class TimeMajorBatch:
         w_out = (n_q + np.arange(n_out)[:, None] * n_v + np.arange(n_h)).ravel()
         b_out = n_q + np.arange(n_out) * n_v + n_h
         return np.concatenate([w_in, b_in, rec, w_out, b_out])
+
+
+def gram_upper(a: np.ndarray, out: np.ndarray, blocks: int = 4) -> np.ndarray:
+    """``out = aᵀ a`` for a (rows, n) matrix, by torch products over the upper triangle.
+
+    Column blocks: block i times blocks i.. only, then mirrored, so 5/8 of a full
+    product for 4 blocks (measured as fast as numpy's symmetric rank-k product on one
+    thread). In torch so that it runs on the trainers' thread count: numpy's BLAS would
+    split it over every core, which on a loaded 2-core machine measured 2-3x slower.
+    """
+    n = a.shape[1]
+    edges = np.linspace(0, n, blocks + 1).astype(int)
+    a_t, out_t = torch.from_numpy(a), torch.from_numpy(out)
+    for first, last in zip(edges[:-1], edges[1:], strict=True):
+        torch.mm(a_t[:, first:last].T, a_t[:, first:], out=out_t[first:last, first:])
+        out[last:, first:last] = out[first:last, last:].T
+    return out
 
 
 @dataclass(frozen=True)

@@ -256,6 +256,8 @@ class SequenceObjective:
     (:meth:`torch_errors`, :meth:`autodiff_errors_and_jacobian`) sequences of unequal
     length are padded and masked.
 
+    Not thread-safe: the Elman net's terms reuse work buffers between calls.
+
     Attributes:
         n_weights: Length of the weight vector ``w``.
         n_errors: Number of training error elements (N_e of trainbr).
