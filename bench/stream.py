@@ -27,6 +27,8 @@ also sees other processes' load (``probe_policy`` says which). A tick interval i
 stall" when it overlaps a gap of any CPU's probe (+- ``--stall-pad`` ms) or follows such
 an interval (its first tick was made late by it). ``in_stall_fraction`` is the share of
 intervals excluded; ``ticks_skipped_outside_stalls`` counts skips no probe explained.
+``whole_machine_stalls_only`` excludes less: only the spans when every CPU's probe saw
+a gap at once (the whole VM paused), the strictest reading.
 
 Legacy definition (reported beside it as ``legacy_probe``, for comparison with earlier
 runs): one unpinned normal-priority probe sleeping 1 ms, gaps over 5 ms, +- 2 ms. It
@@ -232,6 +234,15 @@ def _in_stall(t: np.ndarray, stalls: np.ndarray, pad: float) -> np.ndarray:
     return np.any((a[:, None] < hi) & (b[:, None] > lo), axis=1)
 
 
+def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The (start, end) spans in both sets: when every CPU was paused at once."""
+    spans = []
+    for lo, hi in a:
+        for lo2, hi2 in b[(b[:, 0] < hi) & (b[:, 1] > lo)]:
+            spans.append((max(lo, lo2), min(hi, hi2)))
+    return np.array(spans, dtype=float).reshape(-1, 2)
+
+
 def _ms(values: np.ndarray) -> dict:
     if not len(values):
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
@@ -254,7 +265,12 @@ def _outside(errors: np.ndarray, lateness: np.ndarray, t, stalls, pad: float) ->
 
 
 def _stats(
-    run: dict, stalls: np.ndarray, legacy: np.ndarray, pad: float, skipped_counted: bool
+    run: dict,
+    stalls: np.ndarray,
+    whole: np.ndarray,
+    legacy: np.ndarray,
+    pad: float,
+    skipped_counted: bool,
 ) -> dict:
     t, index, period = run["t"], run["index"], run["period"]
     nominal = int(math.floor((run["end"] - run["start"]) / period)) + 1
@@ -266,6 +282,7 @@ def _stats(
     else:  # the RateLimiter re-arms from each wake-up: its lateness is the interval error
         lateness = np.abs(np.diff(t) - period)
     calm = _outside(errors, lateness, t, stalls, pad)
+    strict = _outside(errors, lateness, t, whole, pad)
     old = _outside(errors, lateness, t, legacy, 0.002)
     gaps = np.diff(index) - 1  # ticks skipped before each tick
     skips_outside = int(gaps[(gaps > 0) & ~calm["overlaps"]].sum())
@@ -282,6 +299,12 @@ def _stats(
         "in_stall_intervals": calm["in_stall_intervals"],
         "in_stall_fraction": calm["in_stall_fraction"],
         "ticks_skipped_outside_stalls": skips_outside,
+        "whole_machine_stalls_only": {
+            "period_error_outside_stalls_ms": strict["period_error_ms"],
+            "tick_lateness_outside_stalls_ms": strict["tick_lateness_ms"],
+            "in_stall_intervals": strict["in_stall_intervals"],
+            "in_stall_fraction": strict["in_stall_fraction"],
+        },
         "legacy_probe": {
             "period_error_outside_stalls_ms": old["period_error_ms"],
             "in_stall_intervals": old["in_stall_intervals"],
@@ -391,11 +414,14 @@ def main() -> None:
     per_cpu = [r for r in per_cpu if r is not None]
     stalls = np.array([g for r in per_cpu for g in r["stalls"]], dtype=float).reshape(-1, 2)
     legacy = np.array(legacy_report or [], dtype=float).reshape(-1, 2)
+    whole = np.array(per_cpu[0]["stalls"], dtype=float).reshape(-1, 2) if per_cpu else stalls
+    for report in per_cpu[1:]:
+        whole = _intersect(whole, np.array(report["stalls"], dtype=float).reshape(-1, 2))
     pad = args.stall_pad / 1e3
     for rate, pacers in runs:
         per_pacer = {}
         for name, (run, violations, fixed) in pacers.items():
-            stats = _stats(run, stalls, legacy, pad, skipped_counted=fixed)
+            stats = _stats(run, stalls, whole, legacy, pad, skipped_counted=fixed)
             stats["robot_violations"] = violations
             if not fixed:
                 stats["drift_ticks"] = stats["ticks_sent"] - stats["nominal_ticks"]
@@ -416,6 +442,7 @@ def main() -> None:
             for r in per_cpu
         ],
         "any_cpu": _stall_summary(stalls, window),
+        "every_cpu_at_once": _stall_summary(whole, window),
         "legacy_probe": {"threshold_ms": 5.0, "sleep_ms": 1.0, **_stall_summary(legacy, window)},
     }
     print(json.dumps(results, indent=2))
