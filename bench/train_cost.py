@@ -13,7 +13,7 @@ paper's Elman net (``ModelConfig(net="rnn", actor_components=4, reactor_componen
   subprocess, case by case, alternating with the current code, so both see the same
   load and the same data and model set-up;
 * the largest relative difference between the two runs' training records (MSE and
-  gamma per epoch) over the epochs both ran.
+  gamma per epoch) over their first 10 and 100 epochs and over all they both ran.
 
 Prints one JSON document. The machine's load matters: the load average before and after
 is part of the output. ``--epochs`` caps the epochs (default: trainbr's 1000).
@@ -68,6 +68,7 @@ def run_case(dataset: str, interaction: str, data: pathlib.Path, epochs: int | N
         "recordings": len(recordings),
         "epoch_ms_median": percentile_ms(epoch_seconds, 50),
         "epoch_ms_p99": percentile_ms(epoch_seconds, 99),
+        "seconds_per_1000_epochs_at_median": percentile_ms(epoch_seconds, 50),
         "epochs": training["epochs"],
         "stop_reason": training["stop_reason"],
         "train_seconds": training["train_seconds"],
@@ -154,9 +155,12 @@ def main() -> int:
                 )
                 case["baseline"] = base
                 case["speedup_median"] = base["epoch_ms_median"] / current["epoch_ms_median"]
-                case["record_max_rel_diff"] = largest_relative_difference(
-                    current["record"], base["record"]
-                )
+                # Rounding differences grow over the epochs (a nonlinear iteration), so
+                # the record is compared over the first 10 and 100 epochs and over all.
+                for label, count in (("10", 10), ("100", 100), ("all", None)):
+                    case[f"record_max_rel_diff_{label}"] = largest_relative_difference(
+                        current["record"][:count], base["record"][:count]
+                    )
             for run in (case["current"], case.get("baseline", {})):
                 run.pop("record", None)
             cases[f"{dataset}_{interaction}"] = case

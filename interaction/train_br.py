@@ -167,9 +167,10 @@ def _train_br(
             reason = ""
         if reason:
             break
-        scaled_jj, gradient_f = beta * jj, beta * je + alpha * w
+        # beta JᵀJ and half the gradient of F: the same for every damping tried.
+        scaled_jj, half_gradient = beta * jj, beta * je + alpha * w
         while mu <= cfg.mu_max:
-            dw = damped_step(scaled_jj, gradient_f, mu + alpha)
+            dw = damped_step(scaled_jj, half_gradient, mu + alpha)
             if dw is not None:
                 w_new = w + dw
                 e_new = problem.errors(w_new)
