@@ -110,7 +110,8 @@ class ModelConfig:
         val_fraction: Share of training recordings held out for trainlm's early stopping
             (whole recordings, so neighbouring frames do not leak into validation).
         epochs: Maximum epochs (None = the trainer's default).
-        time_limit: Maximum training time in seconds.
+        time_limit: Maximum training time of the model in seconds (a trainbr net in the
+            ``blend`` trains twice: half of it each).
         learning_rate: Adam's step size.
         weight_decay: Adam's L2 penalty.
         scaling: ``"minmax"`` (MATLAB's mapminmax: each column's range to [-1, 1]) or
@@ -715,7 +716,9 @@ def fit_interaction_model(
         [x[i] for i in val_idx],
         [y[i] for i in val_idx],
     )
-    result = _train(trainer, problem, cfg, progress)
+    refit = trainer == "br" and shortcut_kind == "blend" and bool(val_idx)
+    # A trainbr blend trains twice (see ModelConfig.shortcut): each run gets half the time.
+    result = _train(trainer, problem, cfg, progress, cfg.time_limit / 2 if refit else None)
     set_flat_weights(net, result.weights)
     blend: dict[str, Any] = {}
     if shortcut_kind == "blend":
@@ -738,14 +741,15 @@ def fit_interaction_model(
                 out_scaling,
             )
         chooser = None
-        if trainer == "br" and val_idx and share > 0:
+        if refit and share > 0:
             # trainbr needs no validation data: the share was chosen with a net trained
             # on the training part; the net kept is trained the same way, from the same
             # start, on every recording (the paper's trainbr net, then blended).
             chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
             set_flat_weights(net, problem.w0)
             problem = SequenceObjective(net, x, y)
-            result = _train(trainer, problem, cfg, progress)
+            rest = max(cfg.time_limit - result.seconds, cfg.time_limit / 2)
+            result = _train(trainer, problem, cfg, progress, rest)
             set_flat_weights(net, result.weights)
         arrays = net_arrays(net)
         arrays["output.weight"] = share * arrays["output.weight"]
@@ -794,18 +798,16 @@ def _train(
     problem: SequenceObjective,
     cfg: ModelConfig,
     progress: Callable[[EpochRecord], None] | None,
+    time_limit: float | None = None,
 ) -> TrainResult:
+    limit = cfg.time_limit if time_limit is None else time_limit
     epochs = {} if cfg.epochs is None else {"epochs": cfg.epochs}
     if trainer == "lm":
-        return train_lm(
-            problem, problem.w0, LmConfig(time_limit=cfg.time_limit, **epochs), progress
-        )
+        return train_lm(problem, problem.w0, LmConfig(time_limit=limit, **epochs), progress)
     if trainer == "br":
-        return train_br(
-            problem, problem.w0, BrConfig(time_limit=cfg.time_limit, **epochs), progress
-        )
+        return train_br(problem, problem.w0, BrConfig(time_limit=limit, **epochs), progress)
     adam = AdamConfig(
-        time_limit=cfg.time_limit,
+        time_limit=limit,
         learning_rate=cfg.learning_rate,
         weight_decay=cfg.weight_decay,
         seed=cfg.seed,

@@ -162,3 +162,13 @@ def test_trainbr_blend_keeps_the_papers_net_trained_on_every_recording():
         np.testing.assert_allclose(mine[name], paper[name], rtol=0, atol=1e-12)
     for name in ("output.weight", "output.bias"):
         np.testing.assert_allclose(mine[name], share * paper[name], rtol=0, atol=1e-12)
+
+
+def test_a_trainbr_blend_shares_the_time_limit_between_its_two_runs():
+    kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
+    model = fit_interaction_model(kicks, ModelConfig(net="rnn", time_limit=1.0, seed=1))
+    chooser = model.metadata["blend"]["chooser"]
+    training = model.metadata["training"]
+    assert chooser["stop_reason"] == "maximum time elapsed"
+    assert training["stop_reason"] == "maximum time elapsed"
+    assert chooser["epochs"] < 1000 and training["epochs"] < 1000
