@@ -166,7 +166,7 @@ def test_trainbr_blend_keeps_the_papers_net_trained_on_every_recording():
 
 def test_a_trainbr_blend_shares_the_time_limit_between_its_two_runs():
     kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
-    model = fit_interaction_model(kicks, ModelConfig(net="rnn", time_limit=1.0, seed=1))
+    model = fit_interaction_model(kicks, ModelConfig(net="rnn", time_limit=0.02, seed=1))
     chooser = model.metadata["blend"]["chooser"]
     training = model.metadata["training"]
     assert chooser["stop_reason"] == "maximum time elapsed"
