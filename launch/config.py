@@ -172,6 +172,14 @@ class StreamerSection:
     warmup_s: float = _key(
         3.0, "move from the robot's posture to the model's resting one in this long [s]", gt=0.0
     )
+    realtime_priority: int = _key(
+        0,
+        "SCHED_FIFO priority of the tick thread, 1-99 (needs root or CAP_SYS_NICE; refused: "
+        "a warning, normal priority); 0 = normal scheduling",
+        ge=0,
+        le=99,
+    )
+    cpus: tuple[int, ...] = _key((), "CPUs the tick thread may run on; empty = any", item=int, ge=0)
 
 
 @dataclass(frozen=True)

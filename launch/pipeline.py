@@ -313,6 +313,8 @@ def streamer_settings(config: LaunchConfig) -> Any:
         stale_after=s.stale_after_s,
         smoothing=s.smoothing,
         safety=SafetyConfig(margin=s.margin_rad, velocity_scale=s.velocity_scale),
+        realtime_priority=s.realtime_priority or None,
+        cpu_affinity=tuple(s.cpus) or None,
     )
 
 

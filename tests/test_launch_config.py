@@ -59,6 +59,8 @@ def _write(tmp_path, text):
             "requires the e-stop",
         ),
         ("run = 3\n", "run", "expected a table"),
+        ("[streamer]\nrealtime_priority = 100\n", "streamer.realtime_priority", "<= 99"),
+        ("[streamer]\ncpus = [0, -1]\n", "streamer.cpus[1]", ">= 0"),
     ],
 )
 def test_bad_files_name_the_key(tmp_path, text, key, words):
@@ -122,3 +124,16 @@ def test_config_is_frozen_and_round_trips():
         config.streamer.rate_hz = 5  # type: ignore[misc]
     assert build_config(config.to_dict()) == config
     assert config.replace("streamer", rate_hz=50.0).streamer.rate_hz == 50.0
+
+
+def test_realtime_keys_reach_the_streamer():
+    from launch.pipeline import streamer_settings
+
+    default = streamer_settings(load_config(LAUNCH_DIR / "dry_run.toml"))
+    assert default.realtime_priority is None and default.cpu_affinity is None
+    tuned = streamer_settings(
+        load_config(
+            LAUNCH_DIR / "dry_run.toml", ["streamer.realtime_priority=10", "streamer.cpus=[1]"]
+        )
+    )
+    assert tuned.realtime_priority == 10 and tuned.cpu_affinity == (1,)
