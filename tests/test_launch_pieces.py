@@ -119,12 +119,29 @@ class FixedProducer:
         pass
 
 
+class SimulatedTime:
+    """A clock that moves only when slept on: a machine pause cannot make a replay skip."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.0)
+
+    def replay(self, positions, fps):
+        return ReplaySource(positions, fps=fps, clock=self.clock, sleep=self.sleep)
+
+
 def test_live_loop_hands_every_frame_to_the_sink_in_order():
     positions = np.arange(6 * 45, dtype=float).reshape(6, 15, 3) / 100.0
     sink = RecordingSink()
     latency = LatencyRecorder()
-    loop = LiveLoop(FixedProducer(), sink, latency)
-    result = loop.run(ReplaySource(positions, fps=50.0), idle_timeout_s=1.0)
+    time = SimulatedTime()
+    loop = LiveLoop(FixedProducer(), sink, latency, clock=time.clock)
+    result = loop.run(time.replay(positions, fps=50.0), idle_timeout_s=1.0)
     assert len(sink.targets) == len(result.targets) == 6
     np.testing.assert_allclose([t[0] for t in sink.targets], positions.mean(axis=(1, 2)))
     summary = latency.summary()
@@ -137,8 +154,15 @@ def test_live_loop_keeps_a_bounded_history(monkeypatch):
 
     monkeypatch.setattr(launch.live, "KEEP_FRAMES", 4)
     handed = []
-    loop = LiveLoop(FixedProducer(), RecordingSink(), LatencyRecorder(), on_handover=handed.append)
-    result = loop.run(ReplaySource(np.zeros((10, 15, 3)), fps=50.0), idle_timeout_s=1.0)
+    time = SimulatedTime()
+    loop = LiveLoop(
+        FixedProducer(),
+        RecordingSink(),
+        LatencyRecorder(),
+        on_handover=handed.append,
+        clock=time.clock,
+    )
+    result = loop.run(time.replay(np.zeros((10, 15, 3)), fps=50.0), idle_timeout_s=1.0)
     assert result.frames == 10 == len(handed)
     assert len(result.human) == len(result.targets) == len(result.handed_over) == 4
 
@@ -200,8 +224,9 @@ def test_live_loop_skips_frames_the_model_cannot_answer():
     positions = np.zeros((5, 15, 3))
     positions[2] = np.nan
     sink = RecordingSink()
-    result = LiveLoop(Picky(), sink, LatencyRecorder()).run(
-        ReplaySource(positions, fps=50.0), idle_timeout_s=1.0
+    time = SimulatedTime()
+    result = LiveLoop(Picky(), sink, LatencyRecorder(), clock=time.clock).run(
+        time.replay(positions, fps=50.0), idle_timeout_s=1.0
     )
     assert (result.frames, result.rejected, len(sink.targets)) == (4, 1, 4)
     assert "NaN" in result.last_rejected
