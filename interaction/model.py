@@ -3,7 +3,10 @@
 :func:`fit_interaction_model` learns one from recordings: encode each person's skeletons
 into features, fit a PCA posture space per person, window the actor's postures, scale
 to [-1, 1] and train the mapping net (trainlm for the FNN, trainbr for the Elman net, or
-Adam for the baseline comparison).
+Adam for the baseline comparison). By default the net is then blended with the ridge map
+on the same window, its share chosen on participants held out of training (see
+``ModelConfig.shortcut``): on people a small net has not seen, it falls back towards the
+linear map instead of below it.
 
 Model files are a pair, ``MODEL.json`` + ``MODEL.safetensors`` (``MODEL`` given without
 a suffix, or with either suffix). The JSON holds the format name and version, the
