@@ -38,7 +38,11 @@ class Mapping:
         weights: Net weights by parameter name (see :mod:`interaction.nets`), plus
             optionally ``shortcut.weight`` (n_out, n_in) and ``shortcut.bias`` (n_out,):
             a linear map of the scaled window added to the net's scaled output (the ridge
-            solution the net was trained on top of; see ``ModelConfig.shortcut``).
+            map the net is blended with or trained on top of; see ``ModelConfig.shortcut``).
+        linear_history: The shortcut's own window (previous postures), when it differs
+            from the net's: e.g. the Elman net sees 2 previous postures, its linear part
+            10. None: the shortcut reads the net's scaled window.
+        linear_scaling: With ``linear_history``: the scaling of that window to [-1, 1].
     """
 
     kind: str
@@ -46,6 +50,8 @@ class Mapping:
     input_scaling: MinMaxScaling
     output_scaling: MinMaxScaling
     weights: dict[str, np.ndarray] = field(repr=False)
+    linear_history: int | None = None
+    linear_scaling: MinMaxScaling | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in NET_KINDS:
@@ -69,12 +75,28 @@ class Mapping:
             weights[name] = value
         hidden, n_in = weights["hidden.weight"].shape
         n_out = weights["output.weight"].shape[0]
+        n_linear = n_in
+        if self.linear_history is not None:
+            if self.linear_history < 0 or "shortcut.weight" not in weights:
+                raise InteractionError(
+                    f"mapping linear_history {self.linear_history} needs a shortcut and >= 0"
+                )
+            if self.linear_scaling is None:
+                raise InteractionError("mapping linear_history needs its linear_scaling")
+            n_linear = (n_in // (self.history + 1)) * (self.linear_history + 1)
+            if self.linear_scaling.low.shape != (n_linear,):
+                raise InteractionError(
+                    f"mapping linear scaling has {self.linear_scaling.low.shape[0]} columns, "
+                    f"the shortcut's window has {n_linear}"
+                )
+        elif self.linear_scaling is not None:
+            raise InteractionError("mapping linear_scaling is given without linear_history")
         expected = {
             "hidden.bias": (hidden,),
             "output.weight": (n_out, hidden),
             "output.bias": (n_out,),
             "recurrent.weight": (hidden, hidden),
-            "shortcut.weight": (n_out, n_in),
+            "shortcut.weight": (n_out, n_linear),
             "shortcut.bias": (n_out,),
         }
         for name, shape in expected.items():
@@ -146,6 +168,8 @@ class Mapping:
                 h[t] = state
         out = h @ w["output.weight"].T + w["output.bias"]
         if self.has_shortcut:
+            if self.linear_history is not None:
+                x = self.linear_scaling.apply(history_windows(z, self.linear_history))
             out += x @ w["shortcut.weight"].T + w["shortcut.bias"]
         return self.output_scaling.invert(out)
 
@@ -161,7 +185,11 @@ class MappingState:
         """Extract the arrays once, so each :meth:`step` is a few small products."""
         w = mapping.weights
         self._recurrent = mapping.kind == "rnn"
-        self._buffer = HistoryBuffer(mapping.actor_dim, mapping.history)
+        # Windows are newest first: a shorter window is a prefix of a longer one.
+        linear = mapping.history if mapping.linear_history is None else mapping.linear_history
+        self._buffer = HistoryBuffer(mapping.actor_dim, max(mapping.history, linear))
+        self._n_net = (mapping.history + 1) * mapping.actor_dim
+        self._n_linear = (linear + 1) * mapping.actor_dim
         s_in, s_out = mapping.input_scaling, mapping.output_scaling
         # Fold the input scaling into the first layer: W (g * x - c) + b.
         gain = s_in.gain
@@ -177,6 +205,10 @@ class MappingState:
         self._w_direct = None
         if mapping.has_shortcut:
             shortcut = w["shortcut.weight"]
+            if mapping.linear_scaling is not None:
+                s_lin = mapping.linear_scaling
+                gain = s_lin.gain
+                offset = s_lin.low * gain + (gain > 0)
             self._w_direct = half_span[:, None] * (shortcut * gain[None, :])
             self._b_out = self._b_out + half_span * (w["shortcut.bias"] - shortcut @ offset)
         self._state = np.zeros(mapping.hidden)
@@ -184,14 +216,14 @@ class MappingState:
     def step(self, actor_posture: np.ndarray) -> np.ndarray:
         """Newest actor posture (actor_dim,) -> reactor posture (reactor_dim,)."""
         window = self._buffer.push(actor_posture)
-        drive = self._w_in @ window + self._b_in
+        drive = self._w_in @ window[: self._n_net] + self._b_in
         if self._recurrent:
             drive += self._w_rec @ self._state
         h = np.tanh(drive)
         self._state = h
         out = self._w_out @ h + self._b_out
         if self._w_direct is not None:
-            out += self._w_direct @ window
+            out += self._w_direct @ window[: self._n_linear]
         return out
 
     def reset(self) -> None:

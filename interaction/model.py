@@ -150,6 +150,10 @@ class ModelConfig:
             that person; whole recordings where the data name no people), as the
             benchmark tests on people never seen; ``"gcv"``: generalised
             cross-validation (leave one frame out).
+        linear_history: Previous actor postures in the window of the blend's linear map;
+            None = the net's own window for the FNN, and the paper's FNN window for the
+            interaction (10 punches, 5 kicks) for the Elman net, which itself still sees
+            its own 2.
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
             recordings are held out (whole recordings when the data name no people, or
@@ -177,6 +181,7 @@ class ModelConfig:
     shortcut: str | None = None
     ridge_penalty: str = "grouped"
     validation: str = "participants"
+    linear_history: int | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -188,6 +193,8 @@ class ModelConfig:
             problems.append(f"hidden must be >= 1, got {self.hidden}")
         if self.history is not None and self.history < 0:
             problems.append(f"history must be >= 0, got {self.history}")
+        if self.linear_history is not None and self.linear_history < 0:
+            problems.append(f"linear_history must be >= 0, got {self.linear_history}")
         for name in ("actor_components", "reactor_components"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -359,6 +366,8 @@ def save_model(
         arrays.update({f"{role}.{k}": v for k, v in space.to_arrays().items()})
     arrays.update(_scaling_arrays("mapping.input_scaling", model.mapping.input_scaling))
     arrays.update(_scaling_arrays("mapping.output_scaling", model.mapping.output_scaling))
+    if model.mapping.linear_scaling is not None:
+        arrays.update(_scaling_arrays("mapping.linear_scaling", model.mapping.linear_scaling))
     arrays.update({f"mapping.net.{k}": np.array(v) for k, v in model.mapping.weights.items()})
     arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in arrays.items()}
     try:
@@ -370,7 +379,11 @@ def save_model(
             "config": model.config.to_json(),
             "actor_features": model.actor_features.to_json(),
             "reactor_features": model.reactor_features.to_json(),
-            "mapping": {"kind": model.mapping.kind, "history": model.mapping.history},
+            "mapping": {
+                "kind": model.mapping.kind,
+                "history": model.mapping.history,
+                "linear_history": model.mapping.linear_history,
+            },
             "tensors": {"file": tensor_path.name, "sha256": digest, "keys": sorted(arrays)},
             "metadata": model.metadata,
         }
@@ -458,12 +471,22 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
     try:
         actor_space = PostureSpace.from_arrays(group("actor_space"))
         reactor_space = PostureSpace.from_arrays(group("reactor_space"))
+        linear_history = mapping_doc.get("linear_history")
+        if linear_history is not None and (
+            isinstance(linear_history, bool) or not isinstance(linear_history, int)
+        ):
+            raise ModelFileError(
+                f"model {where} 'mapping' key 'linear_history' must be an integer or null, "
+                f"got {linear_history!r}"
+            )
         mapping = Mapping(
             _require(mapping_doc, "kind", str, f"{where} 'mapping'"),
             _require(mapping_doc, "history", int, f"{where} 'mapping'"),
             scaling("mapping.input_scaling"),
             scaling("mapping.output_scaling"),
             group("mapping.net"),
+            linear_history,
+            scaling("mapping.linear_scaling") if linear_history is not None else None,
         )
     except ModelFileError:
         raise
@@ -697,10 +720,28 @@ def fit_interaction_model(
     net = build_net(cfg.net, x[0].shape[1], cfg.hidden, y[0].shape[1], cfg.seed)
     shortcut: dict[str, np.ndarray] = {}
     ridge = None
+    # The blend's linear part has its own window (the Elman net's 2 previous postures are
+    # too few for a linear map: measured 119.5 mm against 117.5 with the FNN's 10 on K3HI).
+    linear_history = history
+    if shortcut_kind == "blend":
+        linear_history = cfg.linear_history
+        if linear_history is None and cfg.net == "rnn":
+            linear_history = default_history(
+                "fnn", interactions[0] if len(interactions) == 1 else None
+            )
+        elif linear_history is None:
+            linear_history = history
+    x_linear, linear_scaling = x, None
+    if linear_history != history:
+        linear_windows = [
+            history_windows(actor_space.project(f), linear_history) for f in actor_feats
+        ]
+        linear_scaling = fit_scaling(np.concatenate(linear_windows))
+        x_linear = [linear_scaling.apply(w) for w in linear_windows]
     if shortcut_kind in ("ridge", "blend"):
         # On every training recording: the closed form needs no validation split (its
         # penalty is chosen by cross-validation).
-        ridge = _fit_ridge(x, y, recs, cfg.ridge_penalty)
+        ridge = _fit_ridge(x_linear, y, recs, cfg.ridge_penalty)
     if shortcut_kind == "ridge":
         shortcut = {"shortcut.weight": ridge.weights.T, "shortcut.bias": ridge.bias}
         # The net learns what the linear map leaves.
@@ -729,7 +770,7 @@ def fit_interaction_model(
         if val_idx:
             plain = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net))
             part = _fit_ridge(
-                [x[i] for i in train_idx],
+                [x_linear[i] for i in train_idx],
                 [y[i] for i in train_idx],
                 [recs[i] for i in train_idx],
                 cfg.ridge_penalty,
@@ -739,7 +780,7 @@ def fit_interaction_model(
                 plain,
                 part,
                 [actor_space.project(actor_feats[i]) for i in val_idx],
-                [x[i] for i in val_idx],
+                [x_linear[i] for i in val_idx],
                 [targets[i] for i in val_idx],
                 out_scaling,
             )
@@ -761,8 +802,21 @@ def fit_interaction_model(
             "shortcut.weight": (1.0 - share) * ridge.weights.T,
             "shortcut.bias": (1.0 - share) * ridge.bias,
         }
-        blend = {"net_share": share, "validation_mse": blend_errors, "chooser": chooser}
-        mapping = Mapping(cfg.net, history, in_scaling, out_scaling, arrays | shortcut)
+        blend = {
+            "net_share": share,
+            "validation_mse": blend_errors,
+            "chooser": chooser,
+            "linear_history": linear_history,
+        }
+        mapping = Mapping(
+            cfg.net,
+            history,
+            in_scaling,
+            out_scaling,
+            arrays | shortcut,
+            linear_history if linear_scaling is not None else None,
+            linear_scaling,
+        )
     else:
         mapping = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net) | shortcut)
     metadata = {

@@ -15,7 +15,9 @@ from interaction.model import (
     _split_by_participant,
     fit_interaction_model,
     holdout_folds,
+    load_model,
 )
+from interaction.nets import MinMaxScaling
 from interaction.ridge import GROUPED_GRID, RidgeMap
 from interaction.synthetic import sparring_set
 from interaction.windows import history_windows
@@ -81,12 +83,21 @@ def test_ridge_folds_pick_the_penalty_with_least_held_out_error():
         RidgeMap.fit(x, y, folds=[np.ones(5, dtype=bool)])
 
 
-def _independent_blend(model, recordings, share):
-    """``share * net + (1 - share) * ridge``, the ridge refitted here on every recording."""
+def _independent_linear_part(model, recordings):
+    """The blend's ridge map, refitted here on every recording over its own window.
+
+    Returns a function: actor skeletons -> the ridge map's reactor postures (unscaled).
+    """
     mapping = model.mapping
-    history = mapping.history
-    windows = [history_windows(model.actor_postures(r.actor), history) for r in recordings]
-    x = [mapping.input_scaling.apply(w) for w in windows]
+    window = model.metadata["blend"]["linear_history"]
+    expected = mapping.history if model.config.net == "fnn" else 10  # punching
+    assert window == expected
+
+    def windows(actor):
+        return history_windows(model.actor_postures(actor), window)
+
+    scaling = MinMaxScaling.fit(np.concatenate([windows(r.actor) for r in recordings]))
+    x = [scaling.apply(windows(r.actor)) for r in recordings]
     y = [
         mapping.output_scaling.apply(
             model.reactor_space.project(model.reactor_features.encode(r.reactor))
@@ -94,7 +105,7 @@ def _independent_blend(model, recordings, share):
         for r in recordings
     ]
     ridge = RidgeMap.fit(np.concatenate(x), np.concatenate(y), model.metadata["ridge_alpha"])
-    return ridge
+    return lambda actor: mapping.output_scaling.invert(ridge.predict(scaling.apply(windows(actor))))
 
 
 @pytest.mark.parametrize("net", ["fnn", "rnn"])
@@ -104,7 +115,7 @@ def test_blend_is_the_share_weighted_net_plus_the_ridge_map(recordings, net):
     assert share in BLEND_GRID
     errors = model.metadata["blend"]["validation_mse"]
     assert errors["blend"] <= min(errors["net"], errors["linear"])
-    ridge = _independent_blend(model, recordings, share)
+    linear_part = _independent_linear_part(model, recordings)
     weights = dict(model.mapping.weights)
     net_only = {
         k: v / share if k.startswith("output.") else v
@@ -112,10 +123,7 @@ def test_blend_is_the_share_weighted_net_plus_the_ridge_map(recordings, net):
         if not k.startswith("shortcut.")
     }
     actor = recordings[1].actor
-    window = model.mapping.input_scaling.apply(
-        history_windows(model.actor_postures(actor), model.mapping.history)
-    )
-    linear = model.mapping.output_scaling.invert(ridge.predict(window))
+    linear = linear_part(actor)
     if share > 0:
         plain = Mapping(
             net,
@@ -128,6 +136,55 @@ def test_blend_is_the_share_weighted_net_plus_the_ridge_map(recordings, net):
     else:
         expected = linear
     np.testing.assert_allclose(model.predict_lowdim(actor), expected, atol=1e-9)
+    # The live form (one posture at a time, the longer of the two windows kept) agrees.
+    state = model.mapping.state()
+    live = np.array([state.step(z) for z in model.actor_postures(actor)])
+    np.testing.assert_allclose(live, model.predict_lowdim(actor), atol=1e-9)
+
+
+def test_a_linear_window_survives_save_and_load(recordings, tmp_path):
+    model = fit_interaction_model(recordings, ModelConfig(net="rnn", epochs=5, seed=3))
+    assert model.mapping.linear_history == 10 and model.mapping.history == 2
+    model.save(tmp_path / "m")
+    loaded = load_model(tmp_path / "m")
+    assert loaded.mapping.linear_history == 10
+    np.testing.assert_array_equal(
+        loaded.mapping.linear_scaling.low, model.mapping.linear_scaling.low
+    )
+    actor = recordings[0].actor
+    np.testing.assert_array_equal(loaded.predict_sequence(actor), model.predict_sequence(actor))
+    same = fit_interaction_model(
+        recordings, ModelConfig(net="rnn", epochs=5, seed=3, linear_history=2)
+    )
+    assert same.mapping.linear_history is None  # the net's own window: no second one
+    with pytest.raises(InteractionError, match="linear_history must be >= 0"):
+        ModelConfig(linear_history=-1)
+
+
+def test_a_mapping_refuses_a_linear_window_without_its_parts():
+    rng = np.random.default_rng(0)
+    scaling = MinMaxScaling(-np.ones(6), np.ones(6))
+    weights = {
+        "hidden.weight": rng.normal(size=(3, 6)),
+        "hidden.bias": np.zeros(3),
+        "output.weight": rng.normal(size=(1, 3)),
+        "output.bias": np.zeros(1),
+        "shortcut.weight": np.zeros((1, 4 * 2)),
+        "shortcut.bias": np.zeros(1),
+    }
+    out = MinMaxScaling(-np.ones(1), np.ones(1))
+    with pytest.raises(InteractionError, match="needs its linear_scaling"):
+        Mapping("fnn", 2, scaling, out, weights, linear_history=3)
+    with pytest.raises(InteractionError, match="linear scaling has 6 columns"):
+        Mapping("fnn", 2, scaling, out, weights, 3, scaling)
+    with pytest.raises(InteractionError, match="without linear_history"):
+        Mapping(
+            "fnn", 2, scaling, out, {**weights, "shortcut.weight": np.zeros((1, 6))}, None, scaling
+        )
+    good = Mapping("fnn", 2, scaling, out, weights, 3, MinMaxScaling(-np.ones(8), np.ones(8)))
+    z = rng.normal(size=(7, 2))
+    state = good.state()
+    np.testing.assert_allclose([state.step(p) for p in z], good.predict(z), atol=1e-12)
 
 
 def test_an_untrained_net_gets_little_share_and_a_trained_one_most():
