@@ -67,12 +67,21 @@ def split(recordings):
     return order[n_test:], order[:n_test], "no participant ids: first 20% of sources held out"
 
 
+def errors_mm(predictor, recordings):
+    """Per-joint, per-frame position errors in mm of the reactor in its body frame."""
+    return np.concatenate(
+        [
+            1000.0
+            * np.linalg.norm(
+                predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
+            ).ravel()
+            for r in recordings
+        ]
+    )
+
+
 def mpjpe_mm(predictor, recordings):
-    errors = []
-    for r in recordings:
-        predicted = predictor.predict_sequence(r.actor)
-        errors.append(np.linalg.norm(predicted - to_body_frame(r.reactor), axis=-1).ravel())
-    return float(1000.0 * np.concatenate(errors).mean())
+    return float(errors_mm(predictor, recordings).mean())
 
 
 class SkeletonBaseline:
@@ -224,18 +233,6 @@ def folds(recordings):
         test = order[k::5]
         train = [r for i, r in enumerate(order) if i % 5 != k]
         yield f"fold{k}", train, test
-
-
-def errors_mm(predictor, recordings):
-    return np.concatenate(
-        [
-            1000.0
-            * np.linalg.norm(
-                predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
-            ).ravel()
-            for r in recordings
-        ]
-    )
 
 
 def run_all_folds(data, dataset, interaction, base, rnn_epochs):

@@ -765,8 +765,9 @@ def fit_interaction_model(
     result = _train(trainer, problem, cfg, progress, cfg.time_limit / 2 if refit else None)
     set_flat_weights(net, result.weights)
     blend: dict[str, Any] = {}
+    share = 1.0  # the net's share of the output (1 unless blended)
     if shortcut_kind == "blend":
-        share, blend_errors = 1.0, {}
+        blend_errors: dict[str, float] = {}
         if val_idx:
             plain = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net))
             part = _fit_ridge(
@@ -795,9 +796,6 @@ def fit_interaction_model(
             rest = max(cfg.time_limit - result.seconds, cfg.time_limit / 2)
             result = _train(trainer, problem, cfg, progress, rest)
             set_flat_weights(net, result.weights)
-        arrays = net_arrays(net)
-        arrays["output.weight"] = share * arrays["output.weight"]
-        arrays["output.bias"] = share * arrays["output.bias"]
         shortcut = {
             "shortcut.weight": (1.0 - share) * ridge.weights.T,
             "shortcut.bias": (1.0 - share) * ridge.bias,
@@ -808,17 +806,18 @@ def fit_interaction_model(
             "chooser": chooser,
             "linear_history": linear_history,
         }
-        mapping = Mapping(
-            cfg.net,
-            history,
-            in_scaling,
-            out_scaling,
-            arrays | shortcut,
-            linear_history if linear_scaling is not None else None,
-            linear_scaling,
-        )
-    else:
-        mapping = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net) | shortcut)
+    arrays = net_arrays(net)
+    arrays["output.weight"] = share * arrays["output.weight"]
+    arrays["output.bias"] = share * arrays["output.bias"]
+    mapping = Mapping(
+        cfg.net,
+        history,
+        in_scaling,
+        out_scaling,
+        arrays | shortcut,
+        linear_history if linear_scaling is not None else None,
+        linear_scaling,
+    )
     metadata = {
         "joints": list(HUMAN_JOINTS),
         "fps": cfg.fps,
