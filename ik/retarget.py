@@ -79,6 +79,7 @@ _LEG_JOINTS = (
 _ARM_INDEX = np.array([[NAO_V6.index(n) for n in side] for side in _ARM_JOINTS])
 _LEG_INDEX = np.array([[NAO_V6.index(n) for n in side] for side in _LEG_JOINTS])
 _HEAD_PITCH = NAO_V6.index("HeadPitch")
+_HIP_YAW_PITCH = [NAO_V6.index("LHipYawPitch"), NAO_V6.index("RHipYawPitch")]
 _SIDES = (("l_shoulder", "l_elbow", "l_hand"), ("r_shoulder", "r_elbow", "r_hand"))
 _LEGS = (("l_hip", "l_knee", "l_foot"), ("r_hip", "r_knee", "r_foot"))
 # Bones whose direction the retargeter uses; shorter than _MIN_BONE_M they have none.
@@ -285,6 +286,10 @@ class Retargeter:
         self._tibia = np.array(tibia)
         self._leg_length = self._thigh + self._tibia
         self._outward = np.array([1.0, -1.0])
+        self._sole_links = [self.model.link_index(name) for name in ("l_sole", "r_sole")]
+        self._ankle_links = [
+            self.model.link_index(by_name[f"{side}AnklePitch"].child) for side in ("L", "R")
+        ]
         self._leg_numbers = [
             (
                 tuple(self._hip[i].tolist()),
@@ -543,13 +548,98 @@ class Retargeter:
             InvalidSkeletonError: wrong shape, non-finite values, degenerate bones.
             BalanceError: a frame that no in-limit leg adjustment balances.
         """
-        cfg = self.config
         p = self._validate(positions)
         n = len(p)
         upper, fore, head_pitch, up, _, offset, ground = self._human_in_body(p)
         q = np.zeros((n, N_JOINTS))
         q[:, _ARM_INDEX], hand_error = self._arms(upper, fore)
         q[:, _HEAD_PITCH] = head_pitch
+        q, margin, com, shift, retry = self._balanced(q, offset, ground, up)
+        return RetargetResult(
+            angles=q,
+            margin=margin,
+            com_in_torso=com,
+            up_in_torso=up,
+            hand_error=hand_error,
+            balance_shift=shift,
+            upright_retry=retry,
+        )
+
+    def rebalance(self, angles: np.ndarray) -> RetargetResult:
+        """Re-solve the legs of NAO postures so that both feet are flat and it balances.
+
+        For postures that did not come from a skeleton: a posture-space model's output is
+        a combination of retargeted postures, and a combination of balanced postures need
+        not balance, nor keep both soles flat on one plane. Arms, head and hands are kept
+        (clipped into the limits); the legs are read back as the retargeter's own inputs
+        (the soles' mean normal as the ground normal, tilt limited to ``max_tilt``; each
+        ankle's offset from its hip; the lower ankle's height) and solved again exactly as
+        :meth:`retarget` solves them: analytic legs, feet moved under the centre of mass,
+        then less tilt, offset and squat where that is not enough. HipYawPitch becomes 0.
+
+        Args:
+            angles: ``(26,)`` or ``(T, 26)`` NAO angles in JOINT_NAMES order [rad].
+
+        Returns:
+            The balanced postures (``hand_error`` is 0: there is no hand target).
+
+        Raises:
+            KinematicModelError: wrong shape or non-finite angles.
+            BalanceError: a posture that no in-limit leg adjustment balances.
+        """
+        q = np.array(angles, dtype=float)
+        if q.shape[-1:] != (N_JOINTS,) or q.ndim not in (1, 2) or q.size == 0:
+            raise KinematicModelError(f"rebalance takes NAO angles (26,) or (T, 26), got {q.shape}")
+        if not np.isfinite(q).all():
+            raise KinematicModelError("rebalance: non-finite NAO angles")
+        q = clip_to_limits(q.reshape(-1, N_JOINTS))
+        q[:, _HIP_YAW_PITCH] = 0.0
+        rot, pos = self.model.link_poses(q)
+        normals = rot[:, self._sole_links][..., 2]  # (T, 2, 3): each sole's z axis
+        up = normalize(normals.sum(axis=1))
+        cos_tilt = math.cos(self.config.max_tilt)
+        tilted = up[:, 2] < cos_tilt
+        if np.any(tilted):  # limit the tilt as retarget() limits the human's
+            h = np.maximum(np.hypot(up[tilted, 0], up[tilted, 1]), 1e-12)
+            sin_tilt = math.sin(self.config.max_tilt)
+            up[tilted, 0] *= sin_tilt / h
+            up[tilted, 1] *= sin_tilt / h
+            up[tilted, 2] = cos_tilt
+        forward, left = ground_basis(up)
+        d = pos[:, self._ankle_links, :] - self._hip  # (T, 2, 3) hip joint -> ankle
+        offset = np.stack(
+            [np.einsum("tsi,ti->ts", d, forward), np.einsum("tsi,ti->ts", d, left) * self._outward],
+            axis=-1,
+        )
+        hip_height = self._hip @ up.T  # (2, T)
+        ankle_height = np.einsum("tsi,ti->ts", pos[:, self._ankle_links, :], up)
+        lo, hi = self.config.leg_height_range
+        ground = np.minimum(
+            np.maximum(ankle_height.min(axis=1), hip_height.max(axis=0) - hi),
+            hip_height.min(axis=0) - lo,
+        )
+        q, margin, com, shift, retry = self._balanced(q, offset, ground, up)
+        return RetargetResult(
+            angles=q,
+            margin=margin,
+            com_in_torso=com,
+            up_in_torso=up,
+            hand_error=np.zeros((len(q), 2)),
+            balance_shift=shift,
+            upright_retry=retry,
+        )
+
+    def _balanced(self, q, offset, ground, up):
+        """Legs solved and balanced (retried with less tilt, offset and squat), or raise.
+
+        Returns:
+            ``(q, margin, com, shift, retry)`` (see :class:`RetargetResult`).
+
+        Raises:
+            BalanceError: frames that no in-limit leg adjustment balances.
+        """
+        cfg = self.config
+        n = len(q)
         shift = np.zeros((n, 2))
         q, margin, com, flat = self._balance(q, offset, ground, up, shift)
         retry = (margin < cfg.margin) | ~flat
@@ -580,15 +670,7 @@ class Retargeter:
                 frames,
                 margin[frames],
             )
-        return RetargetResult(
-            angles=q,
-            margin=margin,
-            com_in_torso=com,
-            up_in_torso=up,
-            hand_error=hand_error,
-            balance_shift=shift,
-            upright_retry=retry,
-        )
+        return q, margin, com, shift, retry
 
     def _balance(self, q, offset, ground, up, shift):
         """Solve the legs, then move the feet under the centre of mass where needed.

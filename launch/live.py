@@ -46,19 +46,37 @@ def _mean_features(model: Any) -> np.ndarray:
 
 
 class RobotModeProducer:
-    """Robot mode: the responder's output *is* a NAO posture (no per-frame IK)."""
+    """Robot mode: the responder's output is a NAO posture; only its legs are re-solved.
 
-    def __init__(self, responder: Any, features: NaoAngleFeatures, model: Any) -> None:
+    The posture space spans retargeted, balanced postures, but a point of it (and a net's
+    output most of all, early in training or far from the data) need not balance or keep
+    both soles flat: ``rebalance`` (``Retargeter.rebalance``: posture (26,) -> balanced
+    posture (26,), raising ``IkError`` where none exists, so the frame is rejected and the
+    streamer holds the last target) re-solves the legs of every output as the
+    demonstrations' legs were solved. Arms and head are the model's.
+    """
+
+    def __init__(
+        self,
+        responder: Any,
+        features: NaoAngleFeatures,
+        model: Any,
+        rebalance: Callable[[np.ndarray], np.ndarray],
+    ) -> None:
         self._responder = responder
         self._features = features
-        self._neutral = features.angles(_mean_features(model))[0]
+        self._rebalance = rebalance
+        self._neutral = rebalance(features.angles(_mean_features(model))[0])
 
     def __call__(self, positions: np.ndarray, latency: LatencyRecorder) -> np.ndarray:
         t0 = time.perf_counter()
         response = self._responder.push(positions)
         angles = self._features.angles(response.features)
-        latency.add("respond", time.perf_counter() - t0)
-        return angles
+        t1 = time.perf_counter()
+        balanced = self._rebalance(angles)
+        latency.add("respond", t1 - t0)
+        latency.add("balance", time.perf_counter() - t1)
+        return balanced
 
     def reset(self) -> None:
         self._responder.reset()
@@ -116,6 +134,8 @@ class LiveResult:
         frames: frames handled in all.
         human: (15, 3) human frames [m], the most recent ones.
         targets: (26,) targets handed to the streamer [rad], one per kept frame.
+        seqs: each kept frame's sequence number (a replay's frame index; gaps = frames the
+            source dropped).
         handed_over: when each kept target was handed over [s, the loop's clock].
         rejected: frames the producer could not answer (e.g. a degenerate skeleton); the
             streamer holds the last target meanwhile.
@@ -130,6 +150,7 @@ class LiveResult:
     last_rejected: str = ""
     human: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
     targets: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
+    seqs: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
     handed_over: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
     started: float = 0.0
     ended: float = 0.0
@@ -163,7 +184,9 @@ class LiveLoop:
         self.corrupt = corrupt
         self.clock = clock
 
-    def handle(self, positions: np.ndarray, arrival_s: float, result: LiveResult) -> None:
+    def handle(
+        self, positions: np.ndarray, arrival_s: float, result: LiveResult, seq: int = -1
+    ) -> None:
         """One frame: respond, (corrupt), hand the target to the streamer.
 
         A frame the producer rejects (an ``InteractionError``, ``IkError`` or
@@ -189,6 +212,7 @@ class LiveLoop:
         result.frames += 1
         result.human.append(np.array(positions))
         result.targets.append(np.array(angles))
+        result.seqs.append(int(seq))
         result.handed_over.append(t1)
 
     def run(
@@ -215,7 +239,7 @@ class LiveLoop:
                     break
                 continue
             last = arrival.arrival_s
-            self.handle(arrival.frame.positions, arrival.arrival_s, result)
+            self.handle(arrival.frame.positions, arrival.arrival_s, result, arrival.frame.seq)
         result.ended = self.clock()
         return result
 

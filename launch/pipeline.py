@@ -9,8 +9,9 @@
    ``data.holdout`` recordings are held out and the last of them is replayed).
 2. **The model** (:func:`train_model`): robot mode (paper §6) retargets the defender's
    demonstrations to NAO offline (ik: IK + balance) and builds the reactor's posture space
-   from NAO angles (:class:`launch.robot_mode.NaoAngleFeatures`); character mode keeps
-   the defender as a human skeleton and retargets each response live.
+   from NAO angles (:class:`launch.robot_mode.NaoAngleFeatures`), and live only the legs
+   of each response are re-solved for balance (``Retargeter.rebalance``); character mode
+   keeps the defender as a human skeleton and retargets each response live.
 3. **The robot** (:mod:`launch.robot_link`): a simulated NAO in another process
    (``robot.target = "mock"``) or a URL (the shim on a physical NAO, or a running
    simulator). A physical NAO gets the safety steps before it moves.
@@ -119,6 +120,7 @@ def prepare_data(config: LaunchConfig) -> PreparedData:
                     "train_heights_m": list(d.train_heights_m),
                     "recordings": len(training),
                     "replayed": test.source,
+                    "replayed_frames": len(test.actor),
                     "replayed_height_m": d.test_height_m,
                     "replayed_height_was_trained_on": d.test_height_m in d.train_heights_m,
                 },
@@ -150,6 +152,7 @@ def prepare_data(config: LaunchConfig) -> PreparedData:
             "recordings": len(training),
             "held_out": [r.source for r in held_out],
             "replayed": replay.source,
+            "replayed_frames": len(replay.actor),
             "replayed_participants": list(replay.participants or ()),
             "replayed_was_trained_on": False,
         },
@@ -227,8 +230,11 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
                 recordings, cfg, reactor_features=features, reactor_targets=targets
             )
 
+            def rebalance_one(angles: np.ndarray) -> np.ndarray:
+                return retargeter.rebalance(angles).angles[0]
+
             def factory() -> Producer:
-                return RobotModeProducer(_responder(model), features, model)
+                return RobotModeProducer(_responder(model), features, model, rebalance_one)
 
         else:
             log(f"character mode: training the {config.model.kind} on human skeletons")
@@ -487,20 +493,26 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
 
     The recorded defender is retargeted to NAO (IK + balance) as the training
     demonstrations were; the targets the model handed to the streamer are compared with
-    it frame by frame: RMS over joints and frames [rad], against the RMS amplitude of the
+    it frame by frame, each with the recorded frame of the same index (a frame the replay
+    dropped, because this machine paused the run for a whole frame period, is left out
+    and counted): RMS over joints and frames [rad], against the RMS amplitude of the
     recorded response about its mean (the paper's generalisation measure). Only for a
-    replay that reached the loop frame for frame (not a live stream, not a safety test).
+    replay (not a live stream, not a safety test) whose every kept frame is known.
     """
     from ik.exceptions import IkError
     from ik.retarget import Retargeter
 
     n = len(data.replay)
+    seqs = np.array(result.seqs, dtype=int)
     if (
         config.human.source != "replay"
         or config.safety_test.enabled
         or data.replay_reactor is None
-        or result.frames != n
-        or len(result.targets) != n
+        or len(seqs) == 0
+        or len(seqs) != result.frames
+        or len(seqs) != len(result.targets)
+        or seqs.min() < 0
+        or seqs.max() >= n
     ):
         return {"measured": False}
     try:
@@ -509,11 +521,12 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
         return {"measured": False, "why": str(exc)[:120]}
     produced = np.array(result.targets)
     moving = np.ptp(truth, axis=0) > 1e-3
-    error = float(np.sqrt(np.mean((produced[:, moving] - truth[:, moving]) ** 2)))
+    error = float(np.sqrt(np.mean((produced[:, moving] - truth[seqs][:, moving]) ** 2)))
     amplitude = float(np.sqrt(np.mean((truth[:, moving] - truth[:, moving].mean(0)) ** 2)))
     out = {
         "measured": True,
-        "frames": n,
+        "frames": len(seqs),
+        "frames_not_received": n - len(seqs),
         "joints_compared": int(moving.sum()),
         "rms_error_rad": error,
         "rms_amplitude_rad": amplitude,
@@ -521,7 +534,9 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
     }
     if result.neutral is not None:  # the mean-posture baseline: always answer the mean
         still = np.asarray(result.neutral)[moving]
-        out["mean_posture_rms_error_rad"] = float(np.sqrt(np.mean((still - truth[:, moving]) ** 2)))
+        out["mean_posture_rms_error_rad"] = float(
+            np.sqrt(np.mean((still - truth[seqs][:, moving]) ** 2))
+        )
     return out
 
 

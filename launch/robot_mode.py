@@ -3,8 +3,10 @@
 The defender's demonstrations are retargeted to NAO **offline**, with IK and balance
 (:func:`retarget_demonstrations`, using :class:`ik.retarget.Retargeter`), and the
 reactor's posture space is fitted on those NAO angles. Live, the human's posture is
-mapped straight to a NAO posture: no IK per frame, and every output is a point of the
-space spanned by retargeted, balanced NAO postures.
+mapped straight to a NAO posture: no arm IK per frame, and every output is a point of the
+space spanned by retargeted, balanced NAO postures. Such a point need not balance itself,
+so the live loop re-solves each output's legs (:class:`launch.live.RobotModeProducer`,
+``Retargeter.rebalance``).
 
 :class:`NaoAngleFeatures` plugs that into the interaction model as the reactor's feature
 encoder (the protocol of :mod:`interaction.features`' encoders): its features *are* the

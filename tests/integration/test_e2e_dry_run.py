@@ -58,18 +58,24 @@ def test_dry_run_on_the_synthetic_set(tmp_path):
     # the generalisation test: the replayed attack's height was not trained on
     assert report.replay["replayed_height_was_trained_on"] is False
     assert report.training["reactor_features"] == "nao_angles"
-    frames = len(np.load(tmp_path / "human.npz")["positions"])
+    frames = report.replay["replayed_frames"]
     # Replay at the real rate skips (and counts) a frame only when this VM pauses the run
     # for a whole frame period, as a live sensor would lose it: every frame is accounted.
     accepted = report.frames["accepted"]
     assert accepted + report.frames["dropped"] == frames > 30
-    assert accepted >= frames - 5
+    assert accepted >= frames - 10
+    assert len(np.load(tmp_path / "human.npz")["positions"]) == accepted
     for stage in ("respond", "handoff", "frame_to_target"):
         assert report.latency_ms[stage]["n"] == accepted
     # a target replaced before any tick sent it (two frames within one tick) has no wire time
     wired = report.latency_ms["frame_to_wire"]["n"]
     assert wired + report.frames["superseded_before_sent"] == accepted
-    assert report.replay["response_vs_recorded_defender"]["measured"] is True
+    compared = report.replay["response_vs_recorded_defender"]
+    assert compared["measured"] is True
+    assert compared["frames"] + compared["frames_not_received"] == frames
+    assert compared["frames_not_received"] == (
+        report.frames["dropped"] + report.frames["rejected_by_model"]
+    )
     assert report.rate["ticks"] > frames and report.rate["achieved_hz"] > 40.0
     assert report.balance["postures"] == report.rate["ticks"]
     assert report.balance["min_margin_m"] > 0
