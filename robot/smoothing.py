@@ -49,6 +49,7 @@ class JerkLimitedSmoother:
             if arr.shape != (n,) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
                 raise SmoothingError(f"{name} must be {n} finite values > 0, got {arr}")
         self.dofs = n
+        self.period = period
         self._ruckig = Ruckig(n, period)
         self._input = InputParameter(n)
         self._output = OutputParameter(n)
@@ -69,12 +70,25 @@ class JerkLimitedSmoother:
         self, planned: np.ndarray, sent: np.ndarray, previous: np.ndarray, dt: float
     ) -> None:
         """Where the safety chain changed the smoother's output, take the motion that was
-        really sent as the new state: velocity ``(sent - previous) / dt`` [rad/s], no
-        acceleration."""
+        really sent as the new state, with no acceleration.
+
+        The velocity is ``(sent - previous)`` over ``dt`` [s] (the time since the previous
+        send) but over no less than one period: two sends close together (the one right
+        after a stall, then the next on schedule) must not read as a fast motion. And a
+        clamp only slows a joint, so it never seeds a joint faster than the smoother was
+        moving it the same way: from too fast a state ruckig cannot brake before the
+        target and overshoots it, by up to v^2 / 2a (0.3 rad at NAO's 5.8 rad/s and
+        60 rad/s^2), which is how a run once bent the legs backwards off balance.
+        """
         changed = ~np.isclose(planned, sent, rtol=0.0, atol=1e-12)
-        if dt > 0 and changed.any():
-            self._velocity[changed] = (sent[changed] - previous[changed]) / dt
-            self._acceleration[changed] = 0.0
+        if not (dt > 0 and changed.any()):
+            return
+        measured = (sent[changed] - previous[changed]) / max(dt, self.period)
+        own = self._velocity[changed]
+        same_way = np.sign(measured) == np.sign(own)
+        slower = np.sign(measured) * np.minimum(np.abs(measured), np.abs(own))
+        self._velocity[changed] = np.where(same_way, slower, measured)
+        self._acceleration[changed] = 0.0
 
     def step(self, current: np.ndarray, target: np.ndarray) -> np.ndarray:
         """The next position from ``current`` (the last command sent) toward ``target`` [rad].

@@ -613,7 +613,7 @@ class Streamer:
         request = self._request(mode, now)
         result = self.filter(request, elapsed, measured)
         if self._smoother is not None and mode == "run":
-            self._smoother.resync(request, result.command, previous, min(elapsed, self.rate.period))
+            self._smoother.resync(request, result.command, previous, elapsed)
         return _Prepared(mode, request, result, now, woke, skipped)
 
     def _send(self, prepared: _Prepared, tick: Tick) -> bool:
