@@ -15,7 +15,10 @@ split of its recordings stands in). Reported per case:
   Adam for the same wall time, the ridge map (penalty by GCV, and by leaving one person
   out as the nets' blend chooses it), the reactor's mean posture and the time-indexed
   mean motion; plus the PCA reconstruction floor (the true reactor posture projected and
-  back-projected); and the nets' share in their blend with the linear map.
+  back-projected); and the nets' share in their blend with the linear map;
+* each net against the best of the issue's baselines (GCV ridge, mean pose, time mean):
+  the MPJPE difference with a 95 % interval from a paired bootstrap over the held-out
+  recordings, and the share of draws in which the net is not worse.
 
 ``--all-folds`` adds, per case, every participant held out in turn (K3HI: 5 folds of its
 recordings): the MPJPE pooled over every held-out frame, per fold, and in how many folds
@@ -67,17 +70,64 @@ def split(recordings):
     return order[n_test:], order[:n_test], "no participant ids: first 20% of sources held out"
 
 
+def errors_by_recording(predictor, recordings):
+    """Per recording: per-joint, per-frame position errors in mm of the reactor in its
+    body frame."""
+    return [
+        1000.0
+        * np.linalg.norm(
+            predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
+        ).ravel()
+        for r in recordings
+    ]
+
+
 def errors_mm(predictor, recordings):
     """Per-joint, per-frame position errors in mm of the reactor in its body frame."""
-    return np.concatenate(
-        [
-            1000.0
-            * np.linalg.norm(
-                predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
-            ).ravel()
-            for r in recordings
-        ]
-    )
+    return np.concatenate(errors_by_recording(predictor, recordings))
+
+
+BOOTSTRAP_DRAWS = 4000
+
+
+def paired_bootstrap(net, baseline, draws=BOOTSTRAP_DRAWS, seed=0):
+    """How sure the data are that a net is at least as good as a baseline.
+
+    ``net`` and ``baseline`` are per-recording errors (:func:`errors_by_recording`) on the
+    same recordings. The recordings are resampled with replacement (the unit that is
+    independent: frames of one recording are not), both MPJPEs recomputed on each draw,
+    and the difference net - baseline [mm] reported with its 95 % interval and the share
+    of draws in which the net is not worse.
+    """
+    a = np.array([e.sum() for e in net])
+    b = np.array([e.sum() for e in baseline])
+    n = np.array([e.size for e in net], dtype=float)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(n), size=(draws, len(n)))
+    counts = n[pick].sum(axis=1)
+    diff = (a[pick].sum(axis=1) - b[pick].sum(axis=1)) / counts
+    lo, hi = np.percentile(diff, [2.5, 97.5])
+    return {
+        "difference_mm": round(float((a.sum() - b.sum()) / n.sum()), 2),
+        "ci95_mm": [round(float(lo), 2), round(float(hi), 2)],
+        "draws_net_not_worse": round(float(np.mean(diff <= 0)), 3),
+        "recordings": len(n),
+    }
+
+
+BASELINES = ("linear", "mean_pose", "time_mean")
+
+
+def against_best_baseline(per_recording):
+    """The bootstrap of each net against the best of the issue's baselines."""
+    best = min(BASELINES, key=lambda k: np.concatenate(per_recording[k]).mean())
+    return {
+        "best_baseline": best,
+        **{
+            net: paired_bootstrap(per_recording[net], per_recording[best])
+            for net in ("fnn_lm", "rnn_br")
+        },
+    }
 
 
 def mpjpe_mm(predictor, recordings):
@@ -168,16 +218,17 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
             base, net="rnn", trainer="adam", epochs=10**6, time_limit=rnn_train_s, history=None
         ),
     )
-    linear = LinearBaseline(fnn, train)
-    mean_pose = MeanPoseBaseline(fnn, train)
+    per_recording = {
+        "fnn_lm": errors_by_recording(fnn, test),
+        "rnn_br": errors_by_recording(rnn, test),
+        "linear": errors_by_recording(LinearBaseline(fnn, train), test),
+        "mean_pose": errors_by_recording(MeanPoseBaseline(fnn, train), test),
+        "time_mean": errors_by_recording(SkeletonBaseline(TimeMeanBaseline.fit(train)), test),
+    }
     out["mpjpe_mm"] = {
-        "fnn_lm": mpjpe_mm(fnn, test),
-        "rnn_br": mpjpe_mm(rnn, test),
+        **{k: float(np.concatenate(v).mean()) for k, v in per_recording.items()},
         "fnn_adam_equal_time": mpjpe_mm(adam_fnn, test),
         "rnn_adam_equal_time": mpjpe_mm(adam_rnn, test),
-        "linear": mpjpe_mm(linear, test),
-        "mean_pose": mpjpe_mm(mean_pose, test),
-        "time_mean": mpjpe_mm(SkeletonBaseline(TimeMeanBaseline.fit(train)), test),
         # The linear map with the penalty the nets' blend uses (leave one person out).
         "linear_grouped_cv": mpjpe_mm(
             LinearBaseline(fnn, train, alpha=fnn.metadata["ridge_alpha"]), test
@@ -209,8 +260,9 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
         "rnn": responder_cost_us(rnn, test),
         "angles_fnn": angle_responder_cost_us(train, test, base),
     }
-    baselines = min(out["mpjpe_mm"][k] for k in ("linear", "mean_pose", "time_mean"))
+    baselines = min(out["mpjpe_mm"][k] for k in BASELINES)
     out["best_baseline_mm"] = baselines
+    out["vs_best_baseline_bootstrap"] = against_best_baseline(per_recording)
     out["fnn_vs_best_baseline"] = out["mpjpe_mm"]["fnn_lm"] / baselines
     out["rnn_vs_best_baseline"] = out["mpjpe_mm"]["rnn_br"] / baselines
     with_grouped = min(baselines, out["mpjpe_mm"]["linear_grouped_cv"])
@@ -239,6 +291,7 @@ def run_all_folds(data, dataset, interaction, base, rnn_epochs):
     """Every participant held out in turn: the MPJPE pooled over all held-out frames."""
     recordings = load_dataset(data, interaction, [dataset])
     pooled: dict[str, list] = {}
+    per_recording: dict[str, list] = {}
     per_fold = {}
     for name, train, test in folds(recordings):
         fnn = fit_interaction_model(train, replace(base, net="fnn"))
@@ -253,11 +306,13 @@ def run_all_folds(data, dataset, interaction, base, rnn_epochs):
         }
         per_fold[name] = {}
         for key, predictor in predictors.items():
-            e = errors_mm(predictor, test)
+            by_recording = errors_by_recording(predictor, test)
+            per_recording.setdefault(key, []).extend(by_recording)
+            e = np.concatenate(by_recording)
             pooled.setdefault(key, []).append(e)
             per_fold[name][key] = round(float(e.mean()), 1)
     mean = {k: float(np.concatenate(v).mean()) for k, v in pooled.items()}
-    best = min(mean[k] for k in ("linear", "mean_pose", "time_mean"))
+    best = min(mean[k] for k in BASELINES)
     wins = {
         net: sum(
             f[net] <= min(f["linear"], f["mean_pose"], f["time_mean"]) for f in per_fold.values()
@@ -271,6 +326,7 @@ def run_all_folds(data, dataset, interaction, base, rnn_epochs):
         "fnn_vs_best_baseline": mean["fnn_lm"] / best,
         "rnn_vs_best_baseline": mean["rnn_br"] / best,
         "folds_where_net_is_at_least_as_good_as_every_baseline": wins,
+        "vs_best_baseline_bootstrap": against_best_baseline(per_recording),
         "per_fold_mm": per_fold,
     }
 

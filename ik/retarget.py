@@ -554,16 +554,7 @@ class Retargeter:
         q = np.zeros((n, N_JOINTS))
         q[:, _ARM_INDEX], hand_error = self._arms(upper, fore)
         q[:, _HEAD_PITCH] = head_pitch
-        q, margin, com, shift, retry = self._balanced(q, offset, ground, up)
-        return RetargetResult(
-            angles=q,
-            margin=margin,
-            com_in_torso=com,
-            up_in_torso=up,
-            hand_error=hand_error,
-            balance_shift=shift,
-            upright_retry=retry,
-        )
+        return self._balanced(q, offset, ground, up, hand_error)
 
     def rebalance(self, angles: np.ndarray) -> RetargetResult:
         """Re-solve the legs of NAO postures so that both feet are flat and it balances.
@@ -618,22 +609,15 @@ class Retargeter:
             np.maximum(ankle_height.min(axis=1), hip_height.max(axis=0) - hi),
             hip_height.min(axis=0) - lo,
         )
-        q, margin, com, shift, retry = self._balanced(q, offset, ground, up)
-        return RetargetResult(
-            angles=q,
-            margin=margin,
-            com_in_torso=com,
-            up_in_torso=up,
-            hand_error=np.zeros((len(q), 2)),
-            balance_shift=shift,
-            upright_retry=retry,
-        )
+        return self._balanced(q, offset, ground, up, np.zeros((len(q), 2)))
 
-    def _balanced(self, q, offset, ground, up):
+    def _balanced(self, q, offset, ground, up, hand_error) -> RetargetResult:
         """Legs solved and balanced (retried with less tilt, offset and squat), or raise.
 
-        Returns:
-            ``(q, margin, com, shift, retry)`` (see :class:`RetargetResult`).
+        Args:
+            q: ``(T, 26)`` poses with arms and head set [rad] (legs are overwritten).
+            offset, ground, up: as :meth:`_balance` takes them (changed by the retries).
+            hand_error: ``(T, 2)`` for the result [m].
 
         Raises:
             BalanceError: frames that no in-limit leg adjustment balances.
@@ -670,7 +654,15 @@ class Retargeter:
                 frames,
                 margin[frames],
             )
-        return q, margin, com, shift, retry
+        return RetargetResult(
+            angles=q,
+            margin=margin,
+            com_in_torso=com,
+            up_in_torso=up,
+            hand_error=hand_error,
+            balance_shift=shift,
+            upright_retry=retry,
+        )
 
     def _balance(self, q, offset, ground, up, shift):
         """Solve the legs, then move the feet under the centre of mass where needed.
