@@ -50,6 +50,7 @@ from interaction.bodyframe import to_body_frame  # noqa: E402
 from interaction.datasets import load_dataset  # noqa: E402
 from interaction.evaluate import TimeMeanBaseline  # noqa: E402
 from interaction.model import ModelConfig, fit_interaction_model  # noqa: E402
+from interaction.place import ReactorPlace  # noqa: E402
 from interaction.responder import Responder  # noqa: E402
 
 DEFAULT_DATA = REPO / ".." / "shared" / "data"
@@ -72,14 +73,20 @@ def split(recordings):
 
 def errors_by_recording(predictor, recordings):
     """Per recording: per-joint, per-frame position errors in mm of the reactor in its
-    body frame."""
+    body frame (a model that reads the actor's place gets the recorded reactor's first
+    frame, as the evaluation gives it)."""
     return [
         1000.0
         * np.linalg.norm(
-            predictor.predict_sequence(r.actor) - to_body_frame(r.reactor), axis=-1
+            predictor.predict_sequence(r.actor, *place_of(predictor, r)) - to_body_frame(r.reactor),
+            axis=-1,
         ).ravel()
         for r in recordings
     ]
+
+
+def place_of(predictor, recording):
+    return (recording.reactor[0],) if getattr(predictor, "reads_place", False) else ()
 
 
 def errors_mm(predictor, recordings):
@@ -157,10 +164,11 @@ def pca_floor_mm(model, recordings):
 
 def responder_cost_us(model, recordings, single_frame=True):
     # single_frame=False: the batch encoders on one-frame batches (the reference path).
-    responder = Responder(model, single_frame=single_frame)
+    place = ReactorPlace.from_frame(recordings[0].reactor[0]) if model.reads_place else None
+    responder = Responder(model, single_frame=single_frame, reactor_place=place)
     costs = []
     for r in recordings:
-        responder.reset()
+        responder.reset(ReactorPlace.from_frame(r.reactor[0]) if model.reads_place else None)
         for frame in r.actor:
             start = time.perf_counter()
             responder.push(frame)
@@ -350,6 +358,11 @@ def main(argv=None) -> int:
         "--train-extra", nargs="+", default=[], help="datasets added whole to training"
     )
     parser.add_argument(
+        "--actor-place",
+        action="store_true",
+        help="the nets' mapping also reads where the actor stands relative to the reactor",
+    )
+    parser.add_argument(
         "--all-folds",
         action="store_true",
         help="also hold out every participant in turn (K3HI: 5 folds) and pool the MPJPE",
@@ -367,6 +380,7 @@ def main(argv=None) -> int:
         hidden=args.hidden,
         time_limit=args.time_limit,
         shortcut=args.shortcut,
+        actor_place=args.actor_place,
     )
     cases = ["sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking"]
     cases = args.cases or (["sbu/punching"] if args.quick else cases)
@@ -381,6 +395,7 @@ def main(argv=None) -> int:
         "hidden": args.hidden,
         "fnn_trainer": args.fnn_trainer,
         "shortcut": args.shortcut or "default (blend)",
+        "actor_place": args.actor_place,
         "train_extra": args.train_extra,
         "cases": {},
     }

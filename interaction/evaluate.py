@@ -115,16 +115,28 @@ def reactor_postures(model: PostureModel, reactor: np.ndarray) -> np.ndarray:
     return model.reactor_space.project(model.reactor_features.encode(reactor))
 
 
-def predicted_postures(model: PostureModel, actor: np.ndarray) -> np.ndarray:
-    """The model's reactor postures (T, k) for an actor sequence.
+def _place_args(model: Any, recording: Recording) -> tuple[np.ndarray, ...]:
+    """The recorded reactor's first frame, for a model that reads the actor's place."""
+    return (recording.reactor[0],) if getattr(model, "reads_place", False) else ()
+
+
+def predicted_postures(model: PostureModel, recording: Recording) -> np.ndarray:
+    """The model's reactor postures (T, k) for a recording's actor.
 
     Uses the model's own low-dimensional output (``predict_lowdim``) when it has one;
     otherwise re-encodes and projects its predicted skeletons.
     """
+    place = _place_args(model, recording)
     direct = getattr(model, "predict_lowdim", None)
     if callable(direct):
-        return np.asarray(direct(actor), dtype=np.float64)
-    return reactor_postures(model, model.predict_sequence(actor))
+        return np.asarray(direct(recording.actor, *place), dtype=np.float64)
+    return reactor_postures(model, model.predict_sequence(recording.actor, *place))
+
+
+def predict_recording(predictor: Predictor, recording: Recording) -> np.ndarray:
+    """A predictor's reactor (T, 15, 3) for a recording's actor (with the recorded
+    reactor's place for a model that reads where the actor stands)."""
+    return predictor.predict(recording.actor, *_place_args(predictor, recording))
 
 
 class ModelPredictor:
@@ -133,10 +145,13 @@ class ModelPredictor:
     def __init__(self, model: PostureModel) -> None:
         """Wrap ``model`` (anything with ``predict_sequence``)."""
         self.model = model
+        self.reads_place = bool(getattr(model, "reads_place", False))
 
-    def predict(self, actor: np.ndarray) -> np.ndarray:
-        """The model's reactor skeletons for ``actor``."""
-        return np.asarray(self.model.predict_sequence(actor), dtype=np.float64)
+    def predict(self, actor: np.ndarray, reactor_place: Any = None) -> np.ndarray:
+        """The model's reactor skeletons for ``actor`` (``reactor_place``: see
+        :meth:`InteractionModel.actor_place`; only for a model that reads it)."""
+        place = (reactor_place,) if self.reads_place else ()
+        return np.asarray(self.model.predict_sequence(actor, *place), dtype=np.float64)
 
 
 def _training_reactors(train: Sequence[Recording], what: str) -> list[np.ndarray]:
@@ -239,7 +254,7 @@ def score_predictor(predictor: Predictor, test: Sequence[Recording]) -> dict[str
     _check_test(test)
     total, frames, per_recording = 0.0, 0, {}
     for recording in test:
-        errors = per_frame_mpjpe_mm(predictor.predict(recording.actor), recording.reactor)
+        errors = per_frame_mpjpe_mm(predict_recording(predictor, recording), recording.reactor)
         total += float(errors.sum())
         frames += errors.shape[0]
         per_recording[recording.source] = float(errors.mean())
@@ -250,7 +265,7 @@ def score_lowdim(model: PostureModel, test: Sequence[Recording]) -> float:
     """The paper's low-dimensional error: mean posture distance over all frames."""
     _check_test(test)
     errors = [
-        lowdim_errors(predicted_postures(model, r.actor), reactor_postures(model, r.reactor))
+        lowdim_errors(predicted_postures(model, r), reactor_postures(model, r.reactor))
         for r in test
     ]
     return float(np.concatenate(errors).mean())
@@ -264,7 +279,8 @@ def score_lowdim_of_skeletons(
     _check_test(test)
     errors = [
         lowdim_errors(
-            reactor_postures(model, predictor.predict(r.actor)), reactor_postures(model, r.reactor)
+            reactor_postures(model, predict_recording(predictor, r)),
+            reactor_postures(model, r.reactor),
         )
         for r in test
     ]
@@ -347,7 +363,7 @@ def error_over_time(
 ) -> dict[str, np.ndarray]:
     """Per-frame MPJPE in mm of each predictor on one recording (the paper's Figure 8)."""
     return {
-        name: per_frame_mpjpe_mm(p.predict(recording.actor), recording.reactor)
+        name: per_frame_mpjpe_mm(predict_recording(p, recording), recording.reactor)
         for name, p in predictors.items()
     }
 
@@ -401,7 +417,7 @@ def delay_and_smoothness(predictor: Predictor, test: Sequence[Recording]) -> dic
     _check_test(test)
     delays, jerks, recorded = [], [], []
     for r in test:
-        predicted = predictor.predict(r.actor)
+        predicted = predict_recording(predictor, r)
         delays.append(response_delay_s(predicted, r.reactor, r.fps))
         jerks.append(mean_jerk(predicted, r.fps))
         recorded.append(mean_jerk(r.reactor, r.fps))

@@ -43,6 +43,10 @@ class Mapping:
             from the net's: e.g. the Elman net sees 2 previous postures, its linear part
             10. None: the shortcut reads the net's scaled window.
         linear_scaling: With ``linear_history``: the scaling of that window to [-1, 1].
+        extra_inputs: Inputs per frame read after the window, by the net and the linear
+            part alike (the actor's place, :mod:`interaction.place`: 3), clipped to the
+            training range (the input scaling's bounds) so that an unusual value is not
+            extrapolated. 0: the window only.
     """
 
     kind: str
@@ -52,12 +56,15 @@ class Mapping:
     weights: dict[str, np.ndarray] = field(repr=False)
     linear_history: int | None = None
     linear_scaling: MinMaxScaling | None = None
+    extra_inputs: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in NET_KINDS:
             raise InteractionError(f"unknown mapping kind {self.kind!r}; known: {NET_KINDS}")
         if self.history < 0:
             raise InteractionError(f"mapping history must be >= 0, got {self.history}")
+        if self.extra_inputs < 0:
+            raise InteractionError(f"mapping extra_inputs must be >= 0, got {self.extra_inputs}")
         names = RNN_WEIGHTS if self.kind == "rnn" else FNN_WEIGHTS
         if set(SHORTCUT_WEIGHTS) <= set(self.weights):
             names = names + SHORTCUT_WEIGHTS
@@ -75,6 +82,12 @@ class Mapping:
             weights[name] = value
         hidden, n_in = weights["hidden.weight"].shape
         n_out = weights["output.weight"].shape[0]
+        n_window = n_in - self.extra_inputs
+        if n_window < 1 or n_window % (self.history + 1):
+            raise InteractionError(
+                f"mapping input size {n_in} less {self.extra_inputs} extra inputs is not a"
+                f" multiple of the window length {self.history + 1}"
+            )
         n_linear = n_in
         if self.linear_history is not None:
             if self.linear_history < 0 or "shortcut.weight" not in weights:
@@ -83,7 +96,9 @@ class Mapping:
                 )
             if self.linear_scaling is None:
                 raise InteractionError("mapping linear_history needs its linear_scaling")
-            n_linear = (n_in // (self.history + 1)) * (self.linear_history + 1)
+            n_linear = (n_window // (self.history + 1)) * (
+                self.linear_history + 1
+            ) + self.extra_inputs
             if self.linear_scaling.low.shape != (n_linear,):
                 raise InteractionError(
                     f"mapping linear scaling has {self.linear_scaling.low.shape[0]} columns, "
@@ -114,17 +129,13 @@ class Mapping:
                 f"mapping output scaling has {self.output_scaling.low.shape[0]} columns, "
                 f"the net gives {n_out} outputs"
             )
-        if n_in % (self.history + 1):
-            raise InteractionError(
-                f"mapping input size {n_in} is not a multiple of the window length "
-                f"{self.history + 1}"
-            )
         object.__setattr__(self, "weights", weights)
 
     @property
     def actor_dim(self) -> int:
         """Dimension of one actor posture."""
-        return self.weights["hidden.weight"].shape[1] // (self.history + 1)
+        n_window = self.weights["hidden.weight"].shape[1] - self.extra_inputs
+        return n_window // (self.history + 1)
 
     @property
     def reactor_dim(self) -> int:
@@ -141,21 +152,45 @@ class Mapping:
         """Number of tanh units."""
         return self.weights["hidden.weight"].shape[0]
 
-    def predict(self, actor_postures: np.ndarray) -> np.ndarray:
+    def clip_extra(self, extra: np.ndarray) -> np.ndarray:
+        """Extra inputs (..., extra_inputs) clipped to the training range."""
+        low = self.input_scaling.low[-self.extra_inputs :]
+        high = self.input_scaling.high[-self.extra_inputs :]
+        return np.clip(extra, low, high)
+
+    def inputs(self, actor_postures: np.ndarray, history: int, extra: np.ndarray | None):
+        """The unscaled input rows (T, n): windows of ``history``, then the extra inputs."""
+        window = history_windows(actor_postures, history)
+        if not self.extra_inputs:
+            return window
+        return np.hstack([window, self.clip_extra(extra)])
+
+    def predict(self, actor_postures: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
         """Map one sequence of actor postures (T, actor_dim) to reactor postures (T, dim).
 
         The window starts with the first posture repeated and the Elman state at zero, as
         in training and in :class:`MappingState`.
 
+        Args:
+            actor_postures: The actor's postures.
+            extra: (T, extra_inputs) when the mapping reads extra inputs, else None.
+
         Raises:
-            InteractionError: Wrong shape or non-finite postures.
+            InteractionError: Wrong shape or non-finite postures or extra inputs.
         """
         z = np.asarray(actor_postures, dtype=np.float64)
         if z.ndim != 2 or z.shape[1] != self.actor_dim:
             raise InteractionError(
                 f"mapping needs actor postures (T, {self.actor_dim}), got {z.shape}"
             )
-        x = self.input_scaling.apply(history_windows(z, self.history))
+        if self.extra_inputs:
+            extra = np.asarray(extra if extra is not None else np.zeros((0, 0)), dtype=float)
+            if extra.shape != (len(z), self.extra_inputs) or not np.isfinite(extra).all():
+                raise InteractionError(
+                    f"mapping needs {self.extra_inputs} finite extra inputs per frame (the"
+                    f" actor's place), shape ({len(z)}, {self.extra_inputs}), got {extra.shape}"
+                )
+        x = self.input_scaling.apply(self.inputs(z, self.history, extra))
         w = self.weights
         drive = x @ w["hidden.weight"].T + w["hidden.bias"]
         if self.kind == "fnn":
@@ -169,7 +204,7 @@ class Mapping:
         out = h @ w["output.weight"].T + w["output.bias"]
         if self.has_shortcut:
             if self.linear_history is not None:
-                x = self.linear_scaling.apply(history_windows(z, self.linear_history))
+                x = self.linear_scaling.apply(self.inputs(z, self.linear_history, extra))
             out += x @ w["shortcut.weight"].T + w["shortcut.bias"]
         return self.output_scaling.invert(out)
 
@@ -190,6 +225,8 @@ class MappingState:
         self._buffer = HistoryBuffer(mapping.actor_dim, max(mapping.history, linear))
         self._n_net = (mapping.history + 1) * mapping.actor_dim
         self._n_linear = (linear + 1) * mapping.actor_dim
+        self._n_extra = mapping.extra_inputs
+        self._mapping = mapping
         s_in, s_out = mapping.input_scaling, mapping.output_scaling
         # Fold the input scaling into the first layer: W (g * x - c) + b.
         gain = s_in.gain
@@ -212,11 +249,30 @@ class MappingState:
             self._w_direct = half_span[:, None] * (shortcut * gain[None, :])
             self._b_out = self._b_out + half_span * (w["shortcut.bias"] - shortcut @ offset)
         self._state = np.zeros(mapping.hidden)
+        # The extra inputs' columns, split off the window's (window first, then extras).
+        self._w_in_extra = self._direct_extra = None
+        if self._n_extra:
+            self._w_in, self._w_in_extra = (
+                self._w_in[:, : self._n_net],
+                self._w_in[:, self._n_net :],
+            )
+            if self._w_direct is not None:
+                self._w_direct, self._direct_extra = (
+                    self._w_direct[:, : self._n_linear],
+                    self._w_direct[:, self._n_linear :],
+                )
 
-    def step(self, actor_posture: np.ndarray) -> np.ndarray:
-        """Newest actor posture (actor_dim,) -> reactor posture (reactor_dim,)."""
+    def step(self, actor_posture: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
+        """Newest actor posture (actor_dim,) -> reactor posture (reactor_dim,).
+
+        ``extra``: the frame's extra inputs (extra_inputs,) when the mapping reads them
+        (the caller checks them: finite, the right length); clipped here.
+        """
         window = self._buffer.push(actor_posture)
         drive = self._w_in @ window[: self._n_net] + self._b_in
+        if self._n_extra:
+            extra = self._mapping.clip_extra(extra)
+            drive += self._w_in_extra @ extra
         if self._recurrent:
             drive += self._w_rec @ self._state
         h = np.tanh(drive)
@@ -224,6 +280,8 @@ class MappingState:
         out = self._w_out @ h + self._b_out
         if self._w_direct is not None:
             out += self._w_direct @ window[: self._n_linear]
+            if self._n_extra:
+                out += self._direct_extra @ extra
         return out
 
     def reset(self) -> None:

@@ -51,6 +51,7 @@ from interaction.nets import (
     net_arrays,
     set_flat_weights,
 )
+from interaction.place import PLACE_DIM, ReactorPlace
 from interaction.posture import PostureSpace
 from interaction.ridge import RidgeMap
 from interaction.train_adam import AdamConfig, train_adam
@@ -113,8 +114,9 @@ class ModelConfig:
         val_fraction: Share of training recordings held out for trainlm's early stopping
             (whole recordings, so neighbouring frames do not leak into validation).
         epochs: Maximum epochs (None = the trainer's default).
-        time_limit: Maximum training time of the model in seconds (a trainbr net in the
-            ``blend`` trains twice: half of it each).
+        time_limit: Maximum time of the whole fit in seconds, posture spaces and the
+            ridge map's cross-validation included (a trainbr net in the ``blend`` trains
+            twice: the first run gets half of what is left, the second the rest).
         learning_rate: Adam's step size.
         weight_decay: Adam's L2 penalty.
         scaling: ``"minmax"`` (MATLAB's mapminmax: each column's range to [-1, 1]) or
@@ -154,6 +156,11 @@ class ModelConfig:
             None = the net's own window for the FNN, and the paper's FNN window for the
             interaction (10 punches, 5 kicks) for the Elman net, which itself still sees
             its own 2.
+        actor_place: The mapping also reads where the actor stands relative to the
+            reactor (:mod:`interaction.place`: the actor's torso in the reactor's body
+            frame of the interaction's start, 3 inputs per frame, clipped to the training
+            range); predicting then needs the reactor's place (``reactor_place``: the
+            recorded reactor's first frame offline, a calibration live).
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
             recordings are held out (whole recordings when the data name no people, or
@@ -182,6 +189,7 @@ class ModelConfig:
     ridge_penalty: str = "grouped"
     validation: str = "participants"
     linear_history: int | None = None
+    actor_place: bool = False
 
     def __post_init__(self) -> None:
         problems = []
@@ -313,25 +321,64 @@ class InteractionModel:
         """Frame rate in Hz the model expects its input at."""
         return self.config.fps
 
+    @property
+    def reads_place(self) -> bool:
+        """Whether the mapping reads the actor's place (``ModelConfig.actor_place``)."""
+        return self.mapping.extra_inputs > 0
+
     def actor_postures(self, actor: np.ndarray) -> np.ndarray:
         """Actor skeletons (T, 15, 3) in metres -> actor postures (T, actor_dim)."""
         return self.actor_space.project(self.actor_features.encode(actor))
 
-    def predict_lowdim(self, actor: np.ndarray) -> np.ndarray:
-        """Actor skeletons (T, 15, 3) in metres -> predicted reactor postures (T, dim)."""
-        return self.mapping.predict(self.actor_postures(actor))
+    def actor_place(
+        self, actor: np.ndarray, reactor_place: ReactorPlace | np.ndarray | None
+    ) -> np.ndarray | None:
+        """The actor's place (T, 3) [m] relative to the reactor, if the model reads it.
 
-    def predict_features(self, actor: np.ndarray) -> np.ndarray:
+        ``reactor_place``: a :class:`~interaction.place.ReactorPlace`, or a reactor frame
+        (15, 3) [m] to take it from (the recorded reactor's first frame).
+
+        Raises:
+            InteractionError: The model reads the place and none is given.
+        """
+        if not self.reads_place:
+            return None
+        if reactor_place is None:
+            raise InteractionError(
+                "this model reads where the actor stands relative to the reactor"
+                " (actor_place): pass reactor_place, the reactor's first frame or its"
+                " ReactorPlace (the robot's torso and heading in the tracker's frame)"
+            )
+        if not isinstance(reactor_place, ReactorPlace):
+            reactor_place = ReactorPlace.from_frame(reactor_place)
+        return reactor_place.of_actor(actor)
+
+    def predict_lowdim(
+        self, actor: np.ndarray, reactor_place: ReactorPlace | np.ndarray | None = None
+    ) -> np.ndarray:
+        """Actor skeletons (T, 15, 3) in metres -> predicted reactor postures (T, dim).
+
+        ``reactor_place``: needed by a model that reads the actor's place (see
+        :meth:`actor_place`); ignored by others.
+        """
+        extra = self.actor_place(actor, reactor_place)
+        return self.mapping.predict(self.actor_postures(actor), extra)
+
+    def predict_features(
+        self, actor: np.ndarray, reactor_place: ReactorPlace | np.ndarray | None = None
+    ) -> np.ndarray:
         """Actor skeletons (T, 15, 3) -> predicted reactor features (T, D)."""
-        return self.reactor_space.back_project(self.predict_lowdim(actor))
+        return self.reactor_space.back_project(self.predict_lowdim(actor, reactor_place))
 
-    def predict_sequence(self, actor: np.ndarray) -> np.ndarray:
+    def predict_sequence(
+        self, actor: np.ndarray, reactor_place: ReactorPlace | np.ndarray | None = None
+    ) -> np.ndarray:
         """Actor skeletons (T, 15, 3) in metres -> reactor skeletons (T, 15, 3) in metres.
 
         The reactor is returned in its body frame (torso at the origin), as the
         reactor's encoder decodes it.
         """
-        return self.reactor_features.decode(self.predict_features(actor))
+        return self.reactor_features.decode(self.predict_features(actor, reactor_place))
 
     def save(self, path: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
         """Write ``MODEL.json`` and ``MODEL.safetensors``; returns both paths."""
@@ -383,6 +430,7 @@ def save_model(
                 "kind": model.mapping.kind,
                 "history": model.mapping.history,
                 "linear_history": model.mapping.linear_history,
+                "extra_inputs": model.mapping.extra_inputs,
             },
             "tensors": {"file": tensor_path.name, "sha256": digest, "keys": sorted(arrays)},
             "metadata": model.metadata,
@@ -479,6 +527,17 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
                 f"model {where} 'mapping' key 'linear_history' must be an integer or null, "
                 f"got {linear_history!r}"
             )
+        extra_inputs = mapping_doc.get("extra_inputs", 0)  # absent in files before it
+        if isinstance(extra_inputs, bool) or not isinstance(extra_inputs, int):
+            raise ModelFileError(
+                f"model {where} 'mapping' key 'extra_inputs' must be an integer,"
+                f" got {extra_inputs!r}"
+            )
+        if extra_inputs not in (0, PLACE_DIM) or (extra_inputs > 0) != config.actor_place:
+            raise ModelFileError(
+                f"model {where}: mapping extra_inputs {extra_inputs} does not match the"
+                f" config's actor_place {config.actor_place} ({PLACE_DIM} inputs)"
+            )
         mapping = Mapping(
             _require(mapping_doc, "kind", str, f"{where} 'mapping'"),
             _require(mapping_doc, "history", int, f"{where} 'mapping'"),
@@ -487,6 +546,7 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
             group("mapping.net"),
             linear_history,
             scaling("mapping.linear_scaling") if linear_history is not None else None,
+            extra_inputs,
         )
     except ModelFileError:
         raise
@@ -595,6 +655,7 @@ def _blend_share(
     mapping: Mapping,
     ridge: RidgeMap,
     actor_postures: Sequence[np.ndarray],
+    places: Sequence[np.ndarray | None],
     windows: Sequence[np.ndarray],
     targets: Sequence[np.ndarray],
     out_scaling: MinMaxScaling,
@@ -607,7 +668,9 @@ def _blend_share(
     Returns:
         The share and the validation errors of the net, the linear map and the blend.
     """
-    net = np.concatenate([mapping.predict(z) for z in actor_postures])
+    net = np.concatenate(
+        [mapping.predict(z, p) for z, p in zip(actor_postures, places, strict=True)]
+    )
     linear = out_scaling.invert(ridge.predict(np.concatenate(windows)))
     truth = np.concatenate(targets)
     errors = {
@@ -701,7 +764,17 @@ def fit_interaction_model(
         n_components=cfg.reactor_components,
         variance=None if cfg.reactor_components else cfg.variance,
     )
-    windows = [history_windows(actor_space.project(f), history) for f in actor_feats]
+    # The actor's place in the reactor's frame of the first frame (ModelConfig.actor_place).
+    places: list[np.ndarray | None] = [
+        ReactorPlace.from_frame(r.reactor[0]).of_actor(r.actor) if cfg.actor_place else None
+        for r in recs
+    ]
+
+    def inputs(f: np.ndarray, place: np.ndarray | None, window: int) -> np.ndarray:
+        rows = history_windows(actor_space.project(f), window)
+        return rows if place is None else np.hstack([rows, place])
+
+    windows = [inputs(f, p, history) for f, p in zip(actor_feats, places, strict=True)]
     targets = [reactor_space.project(f) for f in reactor_feats]
     fit_scaling = MinMaxScaling.fit_symmetric if cfg.scaling == "symmetric" else MinMaxScaling.fit
     in_scaling = fit_scaling(np.concatenate(windows))
@@ -734,7 +807,7 @@ def fit_interaction_model(
     x_linear, linear_scaling = x, None
     if linear_history != history:
         linear_windows = [
-            history_windows(actor_space.project(f), linear_history) for f in actor_feats
+            inputs(f, p, linear_history) for f, p in zip(actor_feats, places, strict=True)
         ]
         linear_scaling = fit_scaling(np.concatenate(linear_windows))
         x_linear = [linear_scaling.apply(w) for w in linear_windows]
@@ -762,14 +835,27 @@ def fit_interaction_model(
     )
     refit = trainer == "br" and shortcut_kind == "blend" and bool(val_idx)
     # A trainbr blend trains twice (see ModelConfig.shortcut): each run gets half the time.
-    result = _train(trainer, problem, cfg, progress, cfg.time_limit / 2 if refit else None)
+
+    def remaining(share: float = 1.0) -> float:
+        # The budget is the whole fit's: posture spaces, ridge CV and both runs.
+        left = cfg.time_limit - (time.perf_counter() - started)
+        return max(left * share, 0.05 * cfg.time_limit)
+
+    result = _train(trainer, problem, cfg, progress, remaining(0.5 if refit else 1.0))
     set_flat_weights(net, result.weights)
     blend: dict[str, Any] = {}
     share = 1.0  # the net's share of the output (1 unless blended)
     if shortcut_kind == "blend":
         blend_errors: dict[str, float] = {}
         if val_idx:
-            plain = Mapping(cfg.net, history, in_scaling, out_scaling, net_arrays(net))
+            plain = Mapping(
+                cfg.net,
+                history,
+                in_scaling,
+                out_scaling,
+                net_arrays(net),
+                extra_inputs=PLACE_DIM if cfg.actor_place else 0,
+            )
             part = _fit_ridge(
                 [x_linear[i] for i in train_idx],
                 [y[i] for i in train_idx],
@@ -781,6 +867,7 @@ def fit_interaction_model(
                 plain,
                 part,
                 [actor_space.project(actor_feats[i]) for i in val_idx],
+                [places[i] for i in val_idx],
                 [x_linear[i] for i in val_idx],
                 [targets[i] for i in val_idx],
                 out_scaling,
@@ -793,8 +880,7 @@ def fit_interaction_model(
             chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
             set_flat_weights(net, problem.w0)
             problem = SequenceObjective(net, x, y)
-            rest = max(cfg.time_limit - result.seconds, cfg.time_limit / 2)
-            result = _train(trainer, problem, cfg, progress, rest)
+            result = _train(trainer, problem, cfg, progress, remaining())
             set_flat_weights(net, result.weights)
         shortcut = {
             "shortcut.weight": (1.0 - share) * ridge.weights.T,
@@ -817,6 +903,7 @@ def fit_interaction_model(
         arrays | shortcut,
         linear_history if linear_scaling is not None else None,
         linear_scaling,
+        PLACE_DIM if cfg.actor_place else 0,
     )
     metadata = {
         "joints": list(HUMAN_JOINTS),

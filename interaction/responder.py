@@ -7,8 +7,12 @@ tracked skeleton of the human (the actor), encodes it in the actor's body frame
 the actor's posture space, steps the mapping (history window and Elman state kept
 inside) and back-projects the reactor's posture into features and a skeleton.
 
+A model that reads where the actor stands (``ModelConfig.actor_place``) needs the
+reactor's place in the tracker's frame (:class:`~interaction.place.ReactorPlace`): the
+robot's or character's torso and heading, a calibration.
+
 Tracking dropouts: a frame that is ``None`` or all NaN counts as missing, and the last
-observed posture is held (as if the person stood still), so the window and the
+observed posture (and place) is held (as if the person stood still), so the window and the
 recurrent state keep moving at the frame rate. A partial frame (some joints NaN) has its
 missing joints filled from the last complete frame, moved with the torso. Before any
 usable frame the responder answers with the reactor's mean posture. Wrong shapes or
@@ -35,6 +39,7 @@ from interaction.bodyframe import heading_angle, rotation_about_vertical
 from interaction.exceptions import InteractionError
 from interaction.layouts import HUMAN_INDEX, HUMAN_JOINTS
 from interaction.model import InteractionModel
+from interaction.place import ReactorPlace
 
 _N = len(HUMAN_JOINTS)
 _TORSO = HUMAN_INDEX["torso"]
@@ -93,15 +98,36 @@ class Responder:
         filled_joints: Joints filled in since the last reset (partial frames).
     """
 
-    def __init__(self, model: InteractionModel, *, single_frame: bool = True) -> None:
+    def __init__(
+        self,
+        model: InteractionModel,
+        *,
+        single_frame: bool = True,
+        reactor_place: ReactorPlace | None = None,
+    ) -> None:
         """Extract the model's arrays for the per-frame maths.
 
         Args:
             model: The trained model.
             single_frame: Use the encoders' single-frame methods where they have them
                 (False: their batch methods on one-frame batches, the reference path).
+            reactor_place: Where the reactor (the robot or character) stands in the
+                tracker's frame; needed by a model that reads the actor's place
+                (``ModelConfig.actor_place``), ignored by others.
+
+        Raises:
+            InteractionError: The model reads the actor's place and none is given.
         """
+        if model.reads_place and reactor_place is None:
+            raise InteractionError(
+                "this model reads where the actor stands relative to the reactor: give the"
+                " Responder reactor_place (the robot's or character's torso and heading in"
+                " the tracker's frame, interaction.place.ReactorPlace)"
+            )
         self.model = model
+        self._place: ReactorPlace | None = None
+        if model.reads_place:
+            self._set_place(reactor_place)
         self._state = model.mapping.state()
         actor_space, reactor_space = model.actor_space, model.reactor_space
         self._actor_positions = model.actor_features.kind == "positions"
@@ -120,16 +146,33 @@ class Responder:
         self._mean_response = self._answer(np.zeros(reactor_space.dim), False, 0)
         self.reset()
 
-    def reset(self) -> None:
-        """Start a new interaction: forget history, state, heading and held frames."""
+    def reset(self, reactor_place: ReactorPlace | None = None) -> None:
+        """Start a new interaction: forget history, state, heading and held frames.
+
+        Args:
+            reactor_place: Where the reactor now stands (a model that reads the actor's
+                place); None keeps the one given before.
+        """
+        if reactor_place is not None and self.model.reads_place:
+            self._set_place(reactor_place)
         self._state.reset()
         self._rotation_t: np.ndarray | None = None
         self._reference: np.ndarray | None = None
         self._last_frame: np.ndarray | None = None
         self._last_posture: np.ndarray | None = None
+        self._last_place: np.ndarray | None = None
         self.frames = 0
         self.missing_frames = 0
         self.filled_joints = 0
+
+    def _set_place(self, place: ReactorPlace) -> None:
+        if not isinstance(place, ReactorPlace):
+            raise InteractionError(
+                f"reactor_place must be an interaction.place.ReactorPlace, got {type(place)}"
+            )
+        self._place = place
+        self._place_torso = np.array(place.torso)
+        self._place_rotation_t = place.rotation_t()
 
     def push(self, frame: np.ndarray | None) -> Response:
         """Feed the newest human frame and get the reactor's response.
@@ -154,12 +197,15 @@ class Responder:
             self.missing_frames += 1
             if self._last_posture is None:
                 return self._mean_response
-            return self._answer(self._state.step(self._last_posture), False, 0)
+            return self._answer(self._state.step(self._last_posture, self._last_place), False, 0)
         posture = self._actor_posture(complete)
+        place = None
+        if self._place is not None:  # the actor's torso in the reactor's frame
+            place = (complete[_TORSO] - self._place_torso) @ self._place_rotation_t
         self.frames += 1
         self.filled_joints += filled
-        self._last_frame, self._last_posture = complete, posture
-        return self._answer(self._state.step(posture), True, filled)
+        self._last_frame, self._last_posture, self._last_place = complete, posture, place
+        return self._answer(self._state.step(posture, place), True, filled)
 
     def _complete(self, frame: np.ndarray | None) -> tuple[np.ndarray | None, int]:
         """The frame with missing joints filled, or None if it cannot be used."""

@@ -30,6 +30,7 @@ from interaction.evaluate import (
     delay_and_smoothness,
     error_over_time,
     evaluate,
+    predict_recording,
     predicted_postures,
     reactor_postures,
     score_lowdim,
@@ -170,12 +171,12 @@ def _plots(
     fig9 = plots.plot_history_sweep(rows, out / "fig9_history_sweep.png")
     _write_json(out / "fig9_history_sweep.json", rows)
 
-    generated = ModelPredictor(main_model).predict(novel.actor)
+    generated = predict_recording(ModelPredictor(main_model), novel)
     trajectories = plots.plot_posture_trajectories(
         main_model.actor_postures(novel.actor),
         reactor_postures(main_model, novel.reactor),
         out / "posture_trajectories.png",
-        predicted_postures=predicted_postures(main_model, novel.actor),
+        predicted_postures=predicted_postures(main_model, novel),
         title=f"{main_label} on {novel.source}",
     )
     torso = HUMAN_INDEX["torso"]

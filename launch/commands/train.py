@@ -54,6 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "chosen on held-out participants), ridge (the net learns its residual), none (the "
         "paper's plain net)",
     )
+    parser.add_argument(
+        "--actor-place",
+        action="store_true",
+        help="the mapping also reads where the actor stands relative to the reactor (using"
+        " the model then needs the reactor's place: the recorded reactor's first frame, or"
+        " a calibration live)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and split")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -106,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             time_limit=args.time_limit if args.time_limit is not None else float("inf"),
             seed=args.seed,
             shortcut=args.shortcut,
+            actor_place=args.actor_place,
         )
     except InteractionError as exc:
         raise CliError(str(exc)) from exc
