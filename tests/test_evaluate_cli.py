@@ -147,3 +147,26 @@ def test_missing_model_and_data(trained, tmp_path, capsys):
     (other / "MANIFEST.tsv").write_text(HEADER + "\n")
     assert main(["evaluate", "--model", str(fnn), "--data", str(other)]) == 2
     assert "training recordings" in capsys.readouterr().err
+
+
+def test_a_model_that_reads_the_actor_place_is_evaluated_with_the_recorded_reactor(
+    trained, tmp_path, capsys
+):
+    # Trained by the CLI with --actor-place; evaluate gives it each recording's reactor
+    # (first frame) and scores it like any model; the figures need it too.
+    root, _, _ = trained
+    out = tmp_path / "placed"
+    train_args = ["train", "--data", str(root), "--interaction", "punching", "--model", "fnn"]
+    train_args += ["--out", str(out), "--epochs", "15", "--hidden", "4", "--actor-place"]
+    assert main([*train_args, "--quiet", "--sources", *_training_sources(root)]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(out), "--data", str(root), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert 0.0 < report["model"]["mpjpe_mm"] < report["baselines"]["mean_pose"]["mpjpe_mm"]
+    plots = tmp_path / "plots"
+    assert main(["evaluate", "--model", str(out), "--data", str(root), "--plots", str(plots)]) == 0
+    assert (plots / "fig8_error_over_time.png").is_file()
+
+
+def _training_sources(root: pathlib.Path) -> list[str]:
+    return [r.source for r in load_dataset(root) if "s03s04" not in r.source]
