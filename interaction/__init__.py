@@ -36,6 +36,7 @@ from interaction.model import (
     register_feature_kind,
     save_model,
 )
+from interaction.place import ReactorPlace
 from interaction.posture import PostureSpace
 from interaction.responder import Responder, Response
 from interaction.synthetic import sparring_recording, sparring_set
@@ -65,6 +66,7 @@ __all__ = [
     "PostureFeatures",
     "PostureSpace",
     "PostureSpaceError",
+    "ReactorPlace",
     "Recording",
     "Responder",
     "Response",

@@ -837,8 +837,9 @@ def fit_interaction_model(
     # A trainbr blend trains twice (see ModelConfig.shortcut): each run gets half the time.
 
     def remaining(share: float = 1.0) -> float:
-        # The budget is the whole fit's: posture spaces, ridge CV and both runs.
-        left = cfg.time_limit - (time.perf_counter() - started)
+        # The budget is the whole fit's: posture spaces, ridge CV and both runs, less 2 %
+        # for what follows the last run (a trainer stops within one epoch of its limit).
+        left = 0.98 * cfg.time_limit - (time.perf_counter() - started)
         return max(left * share, 0.05 * cfg.time_limit)
 
     result = _train(trainer, problem, cfg, progress, remaining(0.5 if refit else 1.0))
