@@ -26,6 +26,9 @@ each net is at least as good as every baseline. One held-out participant is a sm
 sample (a person's body and style move the error by several mm); the folds are the
 steadier figure.
 
+``--actor-place`` trains the nets with the actor's place relative to the reactor as an
+extra input (``ModelConfig.actor_place``); the baselines are the same.
+
 Prints one JSON document. ``--quick`` runs one case with few epochs (for CI smoke runs).
 The machine's load matters for the timings: the run says how many CPUs it saw.
 """

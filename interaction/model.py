@@ -834,7 +834,8 @@ def fit_interaction_model(
         [y[i] for i in val_idx],
     )
     refit = trainer == "br" and shortcut_kind == "blend" and bool(val_idx)
-    # A trainbr blend trains twice (see ModelConfig.shortcut): each run gets half the time.
+    # A trainbr blend trains twice (see ModelConfig.shortcut): the first run gets half of
+    # what is left, the second the rest.
 
     def remaining(share: float = 1.0) -> float:
         # The budget is the whole fit's: posture spaces, ridge CV and both runs, less 2 %
