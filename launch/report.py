@@ -3,8 +3,9 @@
 A run ends with ``report.json`` in its output folder (and a short summary on stdout):
 
 * ``latency_ms``: per pipeline stage, p50/p99/max over the frames of the run, in ms;
-  stages are ``respond`` (the responder: project, map, back-project), ``retarget``
-  (character mode: human skeleton -> NAO angles), ``safety_test`` (corruption, safety
+  stages are ``respond`` (the responder: project, map, back-project), ``balance``
+  (robot mode: the response's legs re-solved), ``retarget`` (character mode: human
+  skeleton -> NAO angles), ``safety_test`` (corruption, safety
   runs only), ``handoff`` (into the streamer's target slot), ``frame_to_target`` (frame
   arrival -> target handed to the streamer) and, when the streamer's telemetry is
   readable, ``frame_to_wire`` (frame arrival -> the first command carrying its target left
@@ -173,7 +174,7 @@ class RunReport:
                     else ""
                 )
             )
-        for stage in ("respond", "retarget", "frame_to_target", "frame_to_wire"):
+        for stage in ("respond", "balance", "retarget", "frame_to_target", "frame_to_wire"):
             s = self.latency_ms.get(stage)
             if s and s["n"]:
                 lines.append(
