@@ -51,7 +51,7 @@ sys.path.insert(0, str(REPO))
 from interaction.baselines import LinearBaseline, MeanPoseBaseline  # noqa: E402
 from interaction.bodyframe import to_body_frame  # noqa: E402
 from interaction.datasets import load_dataset  # noqa: E402
-from interaction.evaluate import TimeMeanBaseline  # noqa: E402
+from interaction.evaluate import TimeMeanBaseline, reactor_place_args  # noqa: E402
 from interaction.model import ModelConfig, fit_interaction_model  # noqa: E402
 from interaction.place import ReactorPlace  # noqa: E402
 from interaction.responder import Responder  # noqa: E402
@@ -81,15 +81,12 @@ def errors_by_recording(predictor, recordings):
     return [
         1000.0
         * np.linalg.norm(
-            predictor.predict_sequence(r.actor, *place_of(predictor, r)) - to_body_frame(r.reactor),
+            predictor.predict_sequence(r.actor, *reactor_place_args(predictor, r))
+            - to_body_frame(r.reactor),
             axis=-1,
         ).ravel()
         for r in recordings
     ]
-
-
-def place_of(predictor, recording):
-    return (recording.reactor[0],) if getattr(predictor, "reads_place", False) else ()
 
 
 def errors_mm(predictor, recordings):

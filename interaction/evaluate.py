@@ -115,7 +115,7 @@ def reactor_postures(model: PostureModel, reactor: np.ndarray) -> np.ndarray:
     return model.reactor_space.project(model.reactor_features.encode(reactor))
 
 
-def _place_args(model: Any, recording: Recording) -> tuple[np.ndarray, ...]:
+def reactor_place_args(model: Any, recording: Recording) -> tuple[np.ndarray, ...]:
     """The recorded reactor's first frame, for a model that reads the actor's place."""
     return (recording.reactor[0],) if getattr(model, "reads_place", False) else ()
 
@@ -126,7 +126,7 @@ def predicted_postures(model: PostureModel, recording: Recording) -> np.ndarray:
     Uses the model's own low-dimensional output (``predict_lowdim``) when it has one;
     otherwise re-encodes and projects its predicted skeletons.
     """
-    place = _place_args(model, recording)
+    place = reactor_place_args(model, recording)
     direct = getattr(model, "predict_lowdim", None)
     if callable(direct):
         return np.asarray(direct(recording.actor, *place), dtype=np.float64)
@@ -136,7 +136,7 @@ def predicted_postures(model: PostureModel, recording: Recording) -> np.ndarray:
 def predict_recording(predictor: Predictor, recording: Recording) -> np.ndarray:
     """A predictor's reactor (T, 15, 3) for a recording's actor (with the recorded
     reactor's place for a model that reads where the actor stands)."""
-    return predictor.predict(recording.actor, *_place_args(predictor, recording))
+    return predictor.predict(recording.actor, *reactor_place_args(predictor, recording))
 
 
 class ModelPredictor:

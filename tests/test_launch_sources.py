@@ -6,24 +6,12 @@ import threading
 
 import numpy as np
 import pytest
+from fake_clock import FakeClock
 
 from launch.exceptions import SourceError
 from launch.publisher import FaultPlan, SkeletonPublisher, publish_recording
 from launch.sources import FrameAccountant, ReplaySource, ZmqSubscriber, iter_frames
 from launch.stream_format import SkeletonFrame
-
-
-class FakeClock:
-    """A clock that only moves when slept on (or advanced)."""
-
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, dt: float) -> None:
-        self.now += max(dt, 0.0)
 
 
 def _frame(seq, t=0.0, stream=1):

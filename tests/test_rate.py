@@ -5,23 +5,9 @@ from __future__ import annotations
 import random
 
 import pytest
+from fake_clock import FakeClock
 
 from robot.rate import FixedRate, RateError
-
-
-class FakeClock:
-    """A clock that only moves when slept on (or pushed by the test)."""
-
-    def __init__(self, start: float = 100.0) -> None:
-        self.now = start
-        self.sleeps: list[float] = []
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, duration: float) -> None:
-        self.sleeps.append(duration)
-        self.now += duration
 
 
 def test_ticks_follow_the_absolute_schedule_despite_oversleep():

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from fake_clock import FakeClock
 
 from robot.exceptions import ConnectionLostError, RobotTimeoutError, UnknownJointError
 from robot.joints import JOINT_NAMES, NAO_V6
@@ -19,17 +20,6 @@ N = len(JOINT_NAMES)
 STAND = NAO_V6.posture("StandInit")
 SAFE = project_into_limits(STAND)
 LIMITS = limits_for(SafetyConfig())
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 50.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, duration: float) -> None:
-        self.now += duration
 
 
 class RecordingSink:
@@ -59,7 +49,7 @@ class RecordingSink:
 def _make(
     config: StreamerConfig | None = None, **kwargs
 ) -> tuple[Streamer, RecordingSink, FakeClock]:
-    clock = FakeClock()
+    clock = FakeClock(50.0)
     sink = RecordingSink(clock)
     streamer = Streamer(sink, config or StreamerConfig(), clock=clock, sleep=clock.sleep, **kwargs)
     return streamer, sink, clock
@@ -140,7 +130,7 @@ class SwitchEStop:
 def test_estop_stops_producer_targets_on_the_next_tick_and_reaches_the_safe_posture(tmp_path):
     estop = SwitchEStop()
     config = StreamerConfig(rate_hz=100.0, hold_time=0.1, blend_duration=0.5)
-    clock = FakeClock()
+    clock = FakeClock(50.0)
     sink = RecordingSink(clock)
     telemetry = TelemetryWriter(tmp_path / "t.telemetry", JOINT_NAMES, 100.0, clock=clock)
     streamer = Streamer(sink, config, telemetry, estop, clock=clock, sleep=clock.sleep)
@@ -257,7 +247,7 @@ class NoPostureSink(RecordingSink):
 )
 def test_cannot_start_without_a_measured_posture(measured, message):
     with pytest.raises(StreamerError, match=message):
-        Streamer(NoPostureSink(FakeClock(), measured))
+        Streamer(NoPostureSink(FakeClock(50.0), measured))
 
 
 @pytest.mark.parametrize(
@@ -275,7 +265,7 @@ def test_bad_settings_are_refused(kwargs, message):
 
 
 def test_background_thread_join_times_out_then_stops():
-    sink = RecordingSink(FakeClock())
+    sink = RecordingSink(FakeClock(50.0))
     streamer = Streamer(sink, StreamerConfig(rate_hz=200.0))
     streamer.start()
     try:

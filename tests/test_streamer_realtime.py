@@ -12,6 +12,7 @@ import threading
 
 import numpy as np
 import pytest
+from fake_clock import FakeClock
 
 from robot.joints import JOINT_NAMES, NAO_V6
 from robot.realtime import RealtimeError, tune_current_thread
@@ -20,17 +21,6 @@ from robot.telemetry import TelemetryWriter, read_telemetry
 
 N = len(JOINT_NAMES)
 STAND = NAO_V6.posture("StandInit")
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 20.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, duration: float) -> None:
-        self.now += duration
 
 
 class SlowSink:
@@ -58,7 +48,7 @@ class SlowSink:
 
 
 def test_prepared_commands_respect_the_velocity_limit_over_the_real_send_intervals(tmp_path):
-    clock = FakeClock()
+    clock = FakeClock(20.0)
     rng = np.random.default_rng(11)
     # the work before each send: usually short, sometimes past the next tick
     sink = SlowSink(clock, work=lambda: float(rng.choice([0.0, 0.003, 0.009, 0.025])))
@@ -86,7 +76,7 @@ def test_prepared_commands_respect_the_velocity_limit_over_the_real_send_interva
 
 def test_switch_interval_is_set_while_streaming_and_restored_after():
     before = sys.getswitchinterval()
-    clock = FakeClock()
+    clock = FakeClock(20.0)
     seen: list[float] = []
     sink = SlowSink(clock, on_send=lambda: seen.append(sys.getswitchinterval()))
     streamer = Streamer(
@@ -102,7 +92,7 @@ def test_switch_interval_is_set_while_streaming_and_restored_after():
 
 def test_gc_is_frozen_while_streaming_and_unfrozen_after():
     before = gc.get_freeze_count()
-    clock = FakeClock()
+    clock = FakeClock(20.0)
     frozen: list[int] = []
 
     def on_send() -> None:
@@ -123,7 +113,7 @@ def test_a_refused_realtime_request_warns_and_streams_at_normal_priority(
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
-    clock = FakeClock()
+    clock = FakeClock(20.0)
     sink = SlowSink(clock)
     telemetry = TelemetryWriter(tmp_path / "t.telemetry", JOINT_NAMES, 83.3, clock=clock)
     config = StreamerConfig(realtime_priority=10, cpu_affinity=(0,))
@@ -145,7 +135,7 @@ def test_thread_policy_and_cpus_are_what_they_were_after_the_run():
 
     def body() -> None:
         result["before"] = (os.sched_getscheduler(0), os.sched_getaffinity(0))
-        clock = FakeClock()
+        clock = FakeClock(20.0)
         seen: list = []
         sink = SlowSink(clock, on_send=lambda: seen.append(os.sched_getscheduler(0)))
         cpu = min(os.sched_getaffinity(0))
