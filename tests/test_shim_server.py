@@ -104,13 +104,19 @@ def test_angles_set_through_the_shim_arrive_and_sensor_reads_come_back(sim, star
         motion = session.service("ALMotion")
         motion.wakeUp()
         motion.setAngles(["HeadYaw", "LShoulderPitch"], [0.1, 1.0], 0.5)
-        wait_for(lambda: abs(sim.snapshot()["sensed"][0] - 0.1) < 1e-3, what="HeadYaw at 0.1")
+        shoulder = NAO_V6.index("LShoulderPitch")
+        # Both joints must have arrived: a joint still moving reads differently on two calls.
+        wait_for(
+            lambda: abs(sim.snapshot()["sensed"][0] - 0.1) < 1e-3
+            and abs(sim.snapshot()["sensed"][shoulder] - 1.0) < 1e-3,
+            what="HeadYaw at 0.1 and LShoulderPitch at 1.0",
+        )
         through_shim = motion.getAngles(["HeadYaw", "LShoulderPitch"], True)
         direct = sim.call("ALMotion.getAngles", [["HeadYaw", "LShoulderPitch"], True])
         key = "Device/SubDeviceList/HeadYaw/Position/Sensor/Value"
         memory = session.service("ALMemory").getData(key)
     assert through_shim == pytest.approx(direct, abs=1e-3)
-    assert through_shim[0] == pytest.approx(0.1, abs=1e-3)
+    assert through_shim == pytest.approx([0.1, 1.0], abs=1e-3)
     assert memory == pytest.approx(0.1, abs=1e-3)
     assert forwarded(sim, "ALMotion.setAngles")[-1] == [
         ["HeadYaw", "LShoulderPitch"],
