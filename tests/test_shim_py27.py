@@ -184,6 +184,23 @@ def test_the_shim_answers_the_same_bytes_under_2_7_and_3(py27, tmp_path):
     assert decoded[7][2][0] == "NoSuchMethod"
 
 
+def test_the_shim_log_is_temporary_unless_a_log_dir_is_given(py27, tmp_path):
+    env = standin_env(tmp_path / "naoqi.jsonl")
+    process = spawn_shim_process("tcp://127.0.0.1:9559", "--backend", "naoqi", python=py27, env=env)
+    temporary = process.log_path
+    assert temporary.is_file()
+    process.stop()
+    assert not temporary.exists()
+    kept = tmp_path / "logs"
+    kept.mkdir()
+    with spawn_shim_process(
+        "tcp://127.0.0.1:9559", "--backend", "naoqi", python=py27, env=env, log_dir=kept
+    ) as process:
+        pass
+    assert process.log_path.parent == kept
+    assert "stopping" in process.log_text()  # kept, and written up to the clean stop
+
+
 def test_a_hung_naoqi_call_times_out_under_2_7(shim27):
     process, _ = shim27
     with Session(timeout=10.0).connect(process.url) as session:

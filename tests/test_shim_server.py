@@ -107,8 +107,10 @@ def test_angles_set_through_the_shim_arrive_and_sensor_reads_come_back(sim, star
         shoulder = NAO_V6.index("LShoulderPitch")
         # Both joints must have arrived: a joint still moving reads differently on two calls.
         wait_for(
-            lambda: abs(sim.snapshot()["sensed"][0] - 0.1) < 1e-3
-            and abs(sim.snapshot()["sensed"][shoulder] - 1.0) < 1e-3,
+            lambda: (
+                abs(sim.snapshot()["sensed"][0] - 0.1) < 1e-3
+                and abs(sim.snapshot()["sensed"][shoulder] - 1.0) < 1e-3
+            ),
             what="HeadYaw at 0.1 and LShoulderPitch at 1.0",
         )
         through_shim = motion.getAngles(["HeadYaw", "LShoulderPitch"], True)

@@ -18,12 +18,13 @@ messages, silent or vanished clients) is logged too (``kind == "invalid"``).
 from __future__ import annotations
 
 import logging
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -133,13 +134,16 @@ class MockRobotProcess:
         process: the subprocess.
         host: its address.
         port: its TCP port.
-        log_path: its stderr (the server's log), kept after it exits.
+        log_path: its stderr (the server's log). It lives in a temporary folder that
+            :meth:`stop` and :meth:`kill` remove, unless ``spawn_mock_process`` was given
+            a ``log_dir`` to keep it in.
     """
 
     process: subprocess.Popen
     host: str
     port: int
     log_path: Path
+    temp_dir: Path | None = field(default=None, repr=False)
 
     @property
     def url(self) -> str:
@@ -155,13 +159,20 @@ class MockRobotProcess:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout)
+        self._remove_temp_dir()
         return self.process.returncode
 
     def kill(self) -> int:
         """SIGKILL (as ``kill -9``). Returns the exit code."""
         self.process.kill()
         self.process.wait(5.0)
+        self._remove_temp_dir()
         return self.process.returncode
+
+    def _remove_temp_dir(self) -> None:
+        if self.temp_dir is not None:
+            shutil.rmtree(self.temp_dir, ignore_errors=True)
+            self.temp_dir = None
 
     def __enter__(self) -> MockRobotProcess:
         return self
@@ -176,6 +187,7 @@ def spawn_mock_process(
     host: str = "127.0.0.1",
     extra_args: tuple[str, ...] = (),
     timeout: float = 15.0,
+    log_dir: str | Path | None = None,
 ) -> MockRobotProcess:
     """Run ``python -m launch.cli mock-robot`` and wait until it listens.
 
@@ -187,14 +199,16 @@ def spawn_mock_process(
         host: ``--host``.
         extra_args: more command-line arguments (``--cycle``, ``--idle-timeout`` …).
         timeout: seconds to wait for the port file.
+        log_dir: an existing folder to keep ``mock-robot.log`` in after the process is
+            stopped; ``None`` (default): a temporary folder, removed by ``stop()``.
 
     Raises:
         RobotTimeoutError: the subprocess did not listen within ``timeout``.
         RobotError: it exited before listening (its log is in the message).
     """
-    workdir = Path(tempfile.mkdtemp(prefix="nao-duet-mock-"))
-    port_file = workdir / "port"
-    log_path = workdir / "mock-robot.log"
+    temp_dir = Path(tempfile.mkdtemp(prefix="nao-duet-mock-"))
+    port_file = temp_dir / "port"
+    log_path = (Path(log_dir) if log_dir is not None else temp_dir) / "mock-robot.log"
     cmd = [sys.executable, "-m", "launch.cli", "mock-robot", "--host", host, "--port", "0"]
     cmd += ["--port-file", str(port_file)]
     if record is not None:
@@ -208,13 +222,18 @@ def spawn_mock_process(
             text = port_file.read_text().strip()
             if text:
                 port_file.unlink()
-                return MockRobotProcess(process, host, int(text), log_path)
+                if log_dir is not None:
+                    shutil.rmtree(temp_dir, ignore_errors=True)
+                    return MockRobotProcess(process, host, int(text), log_path)
+                return MockRobotProcess(process, host, int(text), log_path, temp_dir)
         if process.poll() is not None:
+            log = log_path.read_text(errors="replace").strip()
+            shutil.rmtree(temp_dir, ignore_errors=True)
             raise RobotError(
-                f"mock-robot exited with code {process.returncode} before listening:"
-                f" {log_path.read_text(errors='replace').strip()}"
+                f"mock-robot exited with code {process.returncode} before listening: {log}"
             )
         time.sleep(0.02)
     process.kill()
     process.wait(5.0)
+    shutil.rmtree(temp_dir, ignore_errors=True)
     raise RobotTimeoutError(f"mock-robot did not listen within {timeout:g} s ({cmd})")

@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from robot.exceptions import RobotError, RobotTimeoutError
@@ -155,13 +155,15 @@ class ShimProcess:
     Attributes:
         process: the subprocess.
         host, port: where it listens.
-        log_path: its stderr (the shim's log).
+        log_path: its stderr (the shim's log). A temporary file that :meth:`stop`
+            removes, unless ``spawn_shim_process`` was given a ``log_dir``.
     """
 
     process: subprocess.Popen
     host: str
     port: int
     log_path: Path
+    temporary_log: bool = field(default=False, repr=False)
 
     @property
     def url(self) -> str:
@@ -183,6 +185,9 @@ class ShimProcess:
                 self.process.wait(timeout)
         if self.process.stdout is not None:
             self.process.stdout.close()
+        if self.temporary_log:
+            self.log_path.unlink(missing_ok=True)
+            self.temporary_log = False
         return self.process.returncode
 
     def __enter__(self) -> ShimProcess:
@@ -198,6 +203,7 @@ def spawn_shim_process(
     python: tuple[str, ...] | list[str] = (sys.executable,),
     env: dict[str, str] | None = None,
     timeout: float = 20.0,
+    log_dir: str | Path | None = None,
 ) -> ShimProcess:
     """Run ``python nao_duet_shim.py --naoqi URL --listen 127.0.0.1:0 ARGS`` and wait
     until it listens.
@@ -208,12 +214,16 @@ def spawn_shim_process(
         python: the interpreter command (see :func:`python27`).
         env: environment (default: this process's).
         timeout: seconds to wait for the "listening on" line.
+        log_dir: an existing folder to keep the shim's log in (``nao-duet-shim-*.log``)
+            after it stops; ``None`` (default): a temporary file, removed by ``stop()``.
 
     Raises:
         RobotTimeoutError: it did not listen within ``timeout``.
         RobotError: it exited first (its log is in the message).
     """
-    log_path = Path(tempfile.mkstemp(prefix="nao-duet-shim-", suffix=".log")[1])
+    handle, name = tempfile.mkstemp(prefix="nao-duet-shim-", suffix=".log", dir=log_dir)
+    os.close(handle)
+    log_path = Path(name)
     cmd = [*python, str(SHIM_PROGRAM), "--naoqi", naoqi_url]
     if "--listen" not in args:
         cmd += ["--listen", "127.0.0.1:0"]
@@ -238,16 +248,21 @@ def spawn_shim_process(
             line = lines.get(timeout=timeout)
             if line is None:
                 process.wait(timeout)
+                log = log_path.read_text(errors="replace")
+                if log_dir is None:
+                    log_path.unlink(missing_ok=True)
                 raise RobotError(
-                    f"the shim exited with code {process.returncode} before listening:"
-                    f" {log_path.read_text(errors='replace')}"
+                    f"the shim exited with code {process.returncode} before listening: {log}"
                 )
             match = _LISTENING.search(line)
             if match:
-                return ShimProcess(process, match.group(1), int(match.group(2)), log_path)
+                host, port = match.group(1), int(match.group(2))
+                return ShimProcess(process, host, port, log_path, log_dir is None)
     except queue.Empty:
         process.kill()
         process.wait(timeout)
+        if log_dir is None:
+            log_path.unlink(missing_ok=True)
         raise RobotTimeoutError(
             f"the shim did not listen within {timeout:g} s: {' '.join(cmd)}"
         ) from None

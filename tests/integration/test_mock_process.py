@@ -88,9 +88,22 @@ def test_record_appends_across_restarts(tmp_path):
     assert [c["method"] for c in calls] == ["ALMotion.getAngles"] * 2
 
 
-def test_sigterm_stops_the_process_cleanly():
+def test_sigterm_stops_the_process_cleanly_and_leaves_no_temporary_files():
     mock = spawn_mock_process()
+    folder = mock.log_path.parent
+    assert folder.is_dir()
     assert mock.stop() == 0
+    assert not folder.exists()
+
+
+def test_a_log_dir_keeps_the_log_after_the_stop(tmp_path):
+    mock = spawn_mock_process(log_dir=tmp_path)
+    assert mock.log_path.parent == tmp_path
+    with Session(timeout=5.0).connect(mock.url) as session:
+        session.service("ALMotion").getAngles("Head", True)
+    assert mock.stop() == 0
+    assert mock.log_path.is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mock-robot.log"]
 
 
 @pytest.mark.parametrize(
