@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -68,9 +69,12 @@ def spawn_qi() -> tuple[subprocess.Popen, str]:
     while not port_file.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
+            shutil.rmtree(port_file.parent, ignore_errors=True)
             raise SystemExit("the qi server did not start")
         time.sleep(0.05)
-    return proc, port_file.read_text()
+    url = port_file.read_text()
+    shutil.rmtree(port_file.parent, ignore_errors=True)
+    return proc, url
 
 
 def timed(fn, n: int) -> list[float]:
