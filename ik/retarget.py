@@ -79,6 +79,7 @@ _LEG_JOINTS = (
 _ARM_INDEX = np.array([[NAO_V6.index(n) for n in side] for side in _ARM_JOINTS])
 _LEG_INDEX = np.array([[NAO_V6.index(n) for n in side] for side in _LEG_JOINTS])
 _HEAD_PITCH = NAO_V6.index("HeadPitch")
+_HANDS = [NAO_V6.index("LHand"), NAO_V6.index("RHand")]
 _HIP_YAW_PITCH = [NAO_V6.index("LHipYawPitch"), NAO_V6.index("RHipYawPitch")]
 _SIDES = (("l_shoulder", "l_elbow", "l_hand"), ("r_shoulder", "r_elbow", "r_hand"))
 _LEGS = (("l_hip", "l_knee", "l_foot"), ("r_hip", "r_knee", "r_foot"))
@@ -123,6 +124,9 @@ class RetargetConfig:
             forward axis [m].
         foot_outward_range: allowed ankle offset from its hip joint sideways, positive
             away from the body [m] (negative: toward the other foot).
+        hand_opening: ``LHand``/``RHand`` of every pose (0 closed, 1 open). The skeletons
+            carry no hand state; half open keeps the hands off both stops, so the safety
+            chain's hand margin never has to move them.
     """
 
     margin: float = 0.01
@@ -134,6 +138,7 @@ class RetargetConfig:
     leg_height_range: tuple[float, float] = (0.15, 0.198)
     foot_forward_range: tuple[float, float] = (-0.06, 0.08)
     foot_outward_range: tuple[float, float] = (-0.01, 0.06)
+    hand_opening: float = 0.5
 
     def __post_init__(self) -> None:
         checks = {
@@ -149,12 +154,14 @@ class RetargetConfig:
             < 0.2029,
             "foot_forward_range": self.foot_forward_range[0] < self.foot_forward_range[1],
             "foot_outward_range": self.foot_outward_range[0] < self.foot_outward_range[1],
+            "hand_opening": 0.0 <= self.hand_opening <= 1.0,
         }
         bad = [f"{k}={getattr(self, k)!r}" for k, ok in checks.items() if not ok]
         if bad:
             raise KinematicModelError(
                 "invalid RetargetConfig: " + ", ".join(bad) + " (margin in [0, 0.04) m,"
-                " max_tilt in [0, 0.5] rad, leg_height_range within [0.12, 0.2029) m)"
+                " max_tilt in [0, 0.5] rad, leg_height_range within [0.12, 0.2029) m,"
+                " hand_opening in [0, 1])"
             )
 
 
@@ -554,6 +561,7 @@ class Retargeter:
         q = np.zeros((n, N_JOINTS))
         q[:, _ARM_INDEX], hand_error = self._arms(upper, fore)
         q[:, _HEAD_PITCH] = head_pitch
+        q[:, _HANDS] = self.config.hand_opening
         return self._balanced(q, offset, ground, up, hand_error)
 
     def rebalance(self, angles: np.ndarray) -> RetargetResult:

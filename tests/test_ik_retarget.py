@@ -19,6 +19,7 @@ from ik import (
 )
 from interaction.layouts import HUMAN_INDEX, HUMAN_JOINTS
 from robot.joints import JOINT_NAMES, NAO_V6
+from robot.safety import apply_limits
 
 MODEL = NaoModel()
 RETARGETER = Retargeter(MODEL)
@@ -137,6 +138,23 @@ def test_single_frame_gives_one_row_and_a_named_mapping():
     named = result.frame(0)
     assert list(named) == list(JOINT_NAMES)
     assert named["RHipYawPitch"] == named["LHipYawPitch"] == 0.0
+
+
+def test_hands_are_held_half_open_where_the_safety_chain_leaves_them_alone():
+    rng = np.random.default_rng(5)
+    skeletons = np.stack([skeleton_on_nao(_random_pose(rng, "standinit")) for _ in range(20)])
+    hands = [NAO_V6.index("LHand"), NAO_V6.index("RHand")]
+    for opening, retargeter in (
+        (0.5, RETARGETER),
+        (0.8, Retargeter(MODEL, RetargetConfig(hand_opening=0.8))),
+    ):
+        angles = retargeter.retarget(skeletons).angles
+        assert np.all(angles[:, hands] == opening)
+        for q in angles:
+            clamps = apply_limits(q, q, 0.012, 0.012).clamps
+            assert not [c for c in clamps if c.joint in ("LHand", "RHand")]
+    with pytest.raises(KinematicModelError, match="hand_opening"):
+        RetargetConfig(hand_opening=1.5)
 
 
 def _stand_skeleton() -> np.ndarray:
