@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -33,6 +32,7 @@ from robot.mock.faults import DropConnectionsFault
 from robot.mock.simulator import SimulatedNao
 from robot.naoqi_api import METHODS
 from robot.rpc_server import CallContext, DropConnection, RpcServer
+from robot.subprocesses import terminate
 
 log = logging.getLogger(__name__)
 
@@ -152,15 +152,9 @@ class MockRobotProcess:
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, wait up to ``timeout`` [s], then SIGKILL. Returns the exit code."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
+        code = terminate(self.process, timeout)
         self._remove_temp_dir()
-        return self.process.returncode
+        return code
 
     def kill(self) -> int:
         """SIGKILL (as ``kill -9``). Returns the exit code."""

@@ -33,6 +33,7 @@ from robot.exceptions import RobotError, RobotTimeoutError
 from robot.naoqi_api import SERVICES
 from robot.shim import SHIM_PROGRAM
 from robot.shim import nao_duet_shim as shim
+from robot.subprocesses import terminate
 
 _LISTENING = re.compile(r"listening on (\S+):(\d+) ")
 
@@ -176,13 +177,7 @@ class ShimProcess:
 
     def stop(self, timeout: float = 15.0) -> int:
         """SIGTERM (the shim's clean stop), then SIGKILL after ``timeout`` [s]."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
+        terminate(self.process, timeout)
         if self.process.stdout is not None:
             self.process.stdout.close()
         if self.temporary_log:
