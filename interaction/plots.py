@@ -38,6 +38,15 @@ def _output(path: str | pathlib.Path) -> pathlib.Path:
     return out
 
 
+def _save_png(fig: matplotlib.figure.Figure, path: str | pathlib.Path) -> pathlib.Path:
+    """Lay out, write (creating the folder) and close a figure; returns the file."""
+    fig.tight_layout()
+    out = _output(path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def plot_error_over_time(
     errors_mm: Mapping[str, np.ndarray], fps: float, path: str | pathlib.Path, title: str = ""
 ) -> pathlib.Path:
@@ -62,11 +71,7 @@ def plot_error_over_time(
     ax.set_title(title or "response error over time")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    out = _output(path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save_png(fig, path)
 
 
 def plot_history_sweep(
@@ -101,11 +106,7 @@ def plot_history_sweep(
     for ax in (ax_delay, ax_jerk):
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    out = _output(path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save_png(fig, path)
 
 
 def plot_posture_trajectories(
@@ -162,11 +163,7 @@ def plot_posture_trajectories(
         ax.legend(loc="upper right", fontsize="small")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    out = _output(path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save_png(fig, path)
 
 
 def _check_skeletons(name: str, positions: np.ndarray) -> np.ndarray:
