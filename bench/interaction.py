@@ -27,7 +27,12 @@ sample (a person's body and style move the error by several mm); the folds are t
 steadier figure.
 
 ``--actor-place`` trains the nets with the actor's place relative to the reactor as an
-extra input (``ModelConfig.actor_place``); the baselines are the same.
+extra input (``ModelConfig.actor_place``); ``--no-mirror`` trains them on the recordings
+only, not also on their left-right mirrors (``ModelConfig.mirror``). The baselines are
+the same in every run: fitted on the training recordings as they are, the linear map and
+the mean posture in posture spaces fitted on them (not on mirrored copies). With
+mirroring the report adds ``linear_mirrored``: the GCV ridge map trained on the mirrored
+copies too, in the nets' spaces (what the mirroring alone gives, without a net).
 
 Prints one JSON document. ``--quick`` runs one case with few epochs (for CI smoke runs).
 The machine's load matters for the timings: the run says how many CPUs it saw.
@@ -48,6 +53,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from interaction.augment import mirrored  # noqa: E402
 from interaction.baselines import LinearBaseline, MeanPoseBaseline  # noqa: E402
 from interaction.bodyframe import to_body_frame  # noqa: E402
 from interaction.datasets import load_dataset  # noqa: E402
@@ -200,6 +206,31 @@ def angle_responder_cost_us(train, test, base):
     }
 
 
+def plain_spaces(train, base):
+    """A model holding only posture spaces fitted on ``train`` as it is (no training): the
+    spaces of the baselines, whatever the nets' options."""
+    return fit_interaction_model(
+        train, replace(base, net="fnn", mirror=False, actor_place=False, epochs=0)
+    )
+
+
+def baseline_predictors(train, base, nets_model):
+    """The issue's baselines, plus the linear map variants reported beside them."""
+    spaces = plain_spaces(train, base)
+    out = {
+        "linear": LinearBaseline(spaces, train),
+        "mean_pose": MeanPoseBaseline(spaces, train),
+        "time_mean": SkeletonBaseline(TimeMeanBaseline.fit(train)),
+        # The linear map with the penalty the nets' blend uses (leave one person out).
+        "linear_grouped_cv": LinearBaseline(
+            nets_model, train, alpha=nets_model.metadata["ridge_alpha"]
+        ),
+    }
+    if base.mirror:
+        out["linear_mirrored"] = LinearBaseline(nets_model, train + [mirrored(r) for r in train])
+    return out
+
+
 def timed_fit(train, config):
     start = time.perf_counter()
     model = fit_interaction_model(train, config)
@@ -229,18 +260,15 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
     per_recording = {
         "fnn_lm": errors_by_recording(fnn, test),
         "rnn_br": errors_by_recording(rnn, test),
-        "linear": errors_by_recording(LinearBaseline(fnn, train), test),
-        "mean_pose": errors_by_recording(MeanPoseBaseline(fnn, train), test),
-        "time_mean": errors_by_recording(SkeletonBaseline(TimeMeanBaseline.fit(train)), test),
+        **{
+            k: errors_by_recording(p, test)
+            for k, p in baseline_predictors(train, base, fnn).items()
+        },
     }
     out["mpjpe_mm"] = {
         **{k: float(np.concatenate(v).mean()) for k, v in per_recording.items()},
         "fnn_adam_equal_time": mpjpe_mm(adam_fnn, test),
         "rnn_adam_equal_time": mpjpe_mm(adam_rnn, test),
-        # The linear map with the penalty the nets' blend uses (leave one person out).
-        "linear_grouped_cv": mpjpe_mm(
-            LinearBaseline(fnn, train, alpha=fnn.metadata["ridge_alpha"]), test
-        ),
         "pca_floor": pca_floor_mm(fnn, test),
     }
     out["net_share"] = {
@@ -304,14 +332,7 @@ def run_all_folds(data, dataset, interaction, base, rnn_epochs):
     for name, train, test in folds(recordings):
         fnn = fit_interaction_model(train, replace(base, net="fnn"))
         rnn = fit_interaction_model(train, replace(base, net="rnn", epochs=rnn_epochs))
-        predictors = {
-            "fnn_lm": fnn,
-            "rnn_br": rnn,
-            "linear": LinearBaseline(fnn, train),
-            "linear_grouped_cv": LinearBaseline(fnn, train, alpha=fnn.metadata["ridge_alpha"]),
-            "mean_pose": MeanPoseBaseline(fnn, train),
-            "time_mean": SkeletonBaseline(TimeMeanBaseline.fit(train)),
-        }
+        predictors = {"fnn_lm": fnn, "rnn_br": rnn, **baseline_predictors(train, base, fnn)}
         per_fold[name] = {}
         for key, predictor in predictors.items():
             by_recording = errors_by_recording(predictor, test)
@@ -363,6 +384,12 @@ def main(argv=None) -> int:
         help="the nets' mapping also reads where the actor stands relative to the reactor",
     )
     parser.add_argument(
+        "--mirror",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the nets also train on every recording mirrored left for right (default)",
+    )
+    parser.add_argument(
         "--all-folds",
         action="store_true",
         help="also hold out every participant in turn (K3HI: 5 folds) and pool the MPJPE",
@@ -381,6 +408,7 @@ def main(argv=None) -> int:
         time_limit=args.time_limit,
         shortcut=args.shortcut,
         actor_place=args.actor_place,
+        mirror=args.mirror,
     )
     cases = ["sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking"]
     cases = args.cases or (["sbu/punching"] if args.quick else cases)
@@ -396,6 +424,7 @@ def main(argv=None) -> int:
         "fnn_trainer": args.fnn_trainer,
         "shortcut": args.shortcut or "default (blend)",
         "actor_place": args.actor_place,
+        "mirror": args.mirror,
         "train_extra": args.train_extra,
         "cases": {},
     }

@@ -39,6 +39,7 @@ import safetensors
 import safetensors.numpy
 import torch
 
+from interaction.augment import mirrored
 from interaction.datasets import Recording
 from interaction.exceptions import InteractionError
 from interaction.features import FEATURE_KINDS, PostureFeatures, features_from_json, make_features
@@ -161,6 +162,11 @@ class ModelConfig:
             frame of the interaction's start, 3 inputs per frame, clipped to the training
             range); predicting then needs the reactor's place (``reactor_place``: the
             recorded reactor's first frame offline, a calibration live).
+        mirror: Also train on every recording reflected left for right
+            (:mod:`interaction.augment`), both partners together: twice the frames, each
+            person seen on both sides. Validation and cross-validation folds keep a
+            recording and its mirror together. Needs the reactors' skeletons (not
+            ``reactor_targets``).
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
             recordings are held out (whole recordings when the data name no people, or
@@ -190,6 +196,7 @@ class ModelConfig:
     validation: str = "participants"
     linear_history: int | None = None
     actor_place: bool = False
+    mirror: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -258,7 +265,7 @@ class ModelConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ModelFileError(f"model config has unknown keys: {', '.join(unknown)}")
-        values = dict(data)
+        values = {"mirror": False} | dict(data)  # files older than the option: not mirrored
         if values.get("time_limit") is None:
             values["time_limit"] = math.inf
         try:
@@ -640,15 +647,22 @@ def _row_masks(lengths: Sequence[int], folds: Sequence[Sequence[int]]) -> list[n
 def _fit_ridge(
     x: Sequence[np.ndarray],
     y: Sequence[np.ndarray],
-    recordings: Sequence[Recording],
+    folds: Sequence[Sequence[int]],
     penalty: str,
     alpha: float | None = None,
 ) -> RidgeMap:
-    """The ridge map from scaled windows to scaled postures over these recordings."""
-    folds = None
+    """The ridge map from scaled windows to scaled postures over these recordings
+    (``folds``: recording indices held out together, for the ``grouped`` penalty)."""
+    masks = None
     if alpha is None and penalty == "grouped":
-        folds = _row_masks([len(t) for t in x], holdout_folds(recordings))
-    return RidgeMap.fit(np.concatenate(x), np.concatenate(y), alpha, folds=folds)
+        masks = _row_masks([len(t) for t in x], folds)
+    return RidgeMap.fit(np.concatenate(x), np.concatenate(y), alpha, folds=masks)
+
+
+def _with_copies(indices: Sequence[int], n: int, copies: int) -> list[int]:
+    """Indices of ``n`` originals extended to their ``copies - 1`` augmented copies,
+    stored after them (copy ``k`` of recording ``i`` at ``k * n + i``)."""
+    return [k * n + i for k in range(copies) for i in indices]
 
 
 def _blend_share(
@@ -722,7 +736,8 @@ def fit_interaction_model(
         actor_features: An encoder to use for the actor instead of ``config``'s kind.
         reactor_features: An encoder for the reactor (e.g. NAO joint angles).
         reactor_targets: With ``reactor_features``: per recording, the reactor's
-            skeleton-like input to that encoder (default: ``recording.reactor``).
+            skeleton-like input to that encoder (default: ``recording.reactor``); with
+            ``config.mirror``, those of the recordings then those of their mirrors.
 
     Returns:
         The trained model, with metadata on what trained it.
@@ -734,7 +749,16 @@ def fit_interaction_model(
     if not recordings:
         raise InteractionError("fit_interaction_model needs at least one recording")
     started = time.perf_counter()
-    recs = [r.resample(cfg.fps) for r in recordings]
+    originals = [r.resample(cfg.fps) for r in recordings]
+    copies = 2 if cfg.mirror else 1
+    recs = originals + ([mirrored(r) for r in originals] if cfg.mirror else [])
+    n_originals = len(originals)
+    if reactor_targets is not None and len(reactor_targets) != len(recs):
+        mirrors = " then of their mirrors (interaction.augment.mirrored)" if cfg.mirror else ""
+        raise InteractionError(
+            f"{len(reactor_targets)} reactor targets given for {len(recs)} recordings"
+            f" (the targets of the {n_originals} recordings{mirrors})"
+        )
     interactions = sorted({r.interaction for r in recs})
     history = cfg.history
     if history is None:
@@ -744,10 +768,6 @@ def fit_interaction_model(
     reactor_inputs = (
         list(reactor_targets) if reactor_targets is not None else [r.reactor for r in recs]
     )
-    if len(reactor_inputs) != len(recs):
-        raise InteractionError(
-            f"{len(reactor_inputs)} reactor targets given for {len(recs)} recordings"
-        )
     if hasattr(a_enc, "fit"):
         a_enc.fit([r.actor for r in recs])
     if hasattr(r_enc, "fit"):
@@ -786,10 +806,14 @@ def fit_interaction_model(
     # trainbr does not use validation data (MATLAB disables it); the others stop on it.
     # The blend's share is chosen on held-out data whatever the trainer.
     fraction = 0.0 if trainer == "br" and shortcut_kind != "blend" else cfg.val_fraction
+    # Splits and folds are drawn over the originals; a mirror goes where its original goes.
     if cfg.validation == "participants":
-        train_idx, val_idx = _split_by_participant(recs, fraction, cfg.seed)
+        train_idx, val_idx = _split_by_participant(originals, fraction, cfg.seed)
     else:
-        train_idx, val_idx = _split_validation(len(recs), fraction, cfg.seed)
+        train_idx, val_idx = _split_validation(n_originals, fraction, cfg.seed)
+    train_idx = _with_copies(train_idx, n_originals, copies)
+    val_idx = _with_copies(val_idx, n_originals, copies)
+    folds = [_with_copies(f, n_originals, copies) for f in holdout_folds(originals)]
     net = build_net(cfg.net, x[0].shape[1], cfg.hidden, y[0].shape[1], cfg.seed)
     shortcut: dict[str, np.ndarray] = {}
     ridge = None
@@ -814,7 +838,7 @@ def fit_interaction_model(
     if shortcut_kind in ("ridge", "blend"):
         # On every training recording: the closed form needs no validation split (its
         # penalty is chosen by cross-validation).
-        ridge = _fit_ridge(x_linear, y, recs, cfg.ridge_penalty)
+        ridge = _fit_ridge(x_linear, y, folds, cfg.ridge_penalty)
     if shortcut_kind == "ridge":
         shortcut = {"shortcut.weight": ridge.weights.T, "shortcut.bias": ridge.bias}
         # The net learns what the linear map leaves.
@@ -861,7 +885,7 @@ def fit_interaction_model(
             part = _fit_ridge(
                 [x_linear[i] for i in train_idx],
                 [y[i] for i in train_idx],
-                [recs[i] for i in train_idx],
+                [],
                 cfg.ridge_penalty,
                 alpha=ridge.alpha,
             )
@@ -912,8 +936,9 @@ def fit_interaction_model(
         "fps": cfg.fps,
         "history": history,
         "interactions": interactions,
-        "training_recordings": [r.source for r in recs],
-        "validation_recordings": [recs[i].source for i in val_idx],
+        "training_recordings": [r.source for r in originals],
+        "validation_recordings": [recs[i].source for i in val_idx if i < n_originals],
+        "mirrored": cfg.mirror,
         "datasets": sorted({r.dataset for r in recs}),
         "actor_dim": actor_space.dim,
         "reactor_dim": reactor_space.dim,

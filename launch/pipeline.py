@@ -202,6 +202,7 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
         PipelineError: retargeting or training failed.
     """
     from ik.retarget import Retargeter
+    from interaction.augment import mirrored
     from interaction.exceptions import InteractionError
     from interaction.model import fit_interaction_model
 
@@ -218,10 +219,15 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
         if mode == "robot":
             log(
                 f"robot mode: retargeting {len(data.training)} defender demonstrations"
-                " to NAO offline (IK + balance)"
+                f"{' and their mirrors' if cfg.mirror else ''} to NAO offline (IK + balance)"
             )
             recordings = [r.resample(cfg.fps) for r in data.training]
-            targets, summary = retarget_demonstrations([r.reactor for r in recordings], retargeter)
+            # With mirroring the model also learns from each demonstration mirrored (see
+            # ModelConfig.mirror), so the mirrored defenders are retargeted too.
+            mirrors = [mirrored(r) for r in recordings] if cfg.mirror else []
+            targets, summary = retarget_demonstrations(
+                [r.reactor for r in recordings + mirrors], retargeter
+            )
             info["retargeted_demonstrations"] = summary
             info["retarget_s"] = time.perf_counter() - t0
             features = NaoAngleFeatures()

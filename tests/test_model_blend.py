@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from interaction.augment import mirrored
 from interaction.exceptions import InteractionError
 from interaction.mapping import Mapping
 from interaction.model import (
@@ -96,6 +97,8 @@ def _independent_linear_part(model, recordings):
     def windows(actor):
         return history_windows(model.actor_postures(actor), window)
 
+    if model.config.mirror:  # the default: the map also learnt from the mirrored copies
+        recordings = list(recordings) + [mirrored(r) for r in recordings]
     scaling = MinMaxScaling.fit(np.concatenate([windows(r.actor) for r in recordings]))
     x = [scaling.apply(windows(r.actor)) for r in recordings]
     y = [

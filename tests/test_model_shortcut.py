@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from interaction.augment import mirrored
 from interaction.exceptions import InteractionError
 from interaction.mapping import Mapping
 from interaction.model import ModelConfig, fit_interaction_model, load_model
@@ -34,7 +35,9 @@ def test_untrained_net_with_shortcut_is_the_ridge_map(recordings):
     config = ModelConfig(net="fnn", epochs=0, history=3, shortcut="ridge", ridge_penalty="gcv")
     model = fit_interaction_model(recordings, config)
     assert model.metadata["shortcut"] == "ridge" and model.mapping.has_shortcut
-    # The ridge map computed here from the model's spaces and scalings, independently.
+    # The ridge map computed here from the model's spaces and scalings, independently,
+    # on the recordings and their mirrors (ModelConfig.mirror, on by default).
+    recordings = list(recordings) + [mirrored(r) for r in recordings]
     postures = [model.actor_postures(r.actor) for r in recordings]
     windows = [history_windows(p, 3) for p in postures]
     scale_in, scale_out = model.mapping.input_scaling, model.mapping.output_scaling

@@ -33,6 +33,16 @@ def test_train_writes_a_model_the_loader_reads(tmp_path, capsys, net):
     assert doc["config"]["epochs"] == 8
 
 
+def test_mirroring_is_on_unless_no_mirror_is_given(tmp_path):
+    code, out = _train(tmp_path, "m", "--model", "fnn", "--epochs", "3")
+    assert code == 0
+    model = load_model(out)
+    assert model.config.mirror is True and model.metadata["mirrored"] is True
+    assert len(model.metadata["training_recordings"]) == 15  # the originals are listed
+    code, out = _train(tmp_path, "p", "--model", "fnn", "--epochs", "3", "--no-mirror")
+    assert code == 0 and load_model(out).config.mirror is False
+
+
 def test_same_seed_same_model(tmp_path):
     _, a = _train(tmp_path, "a", "--model", "fnn", "--epochs", "5", "--seed", "7")
     _, b = _train(tmp_path, "b", "--model", "fnn", "--epochs", "5", "--seed", "7")

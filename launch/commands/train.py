@@ -61,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         " the model then needs the reactor's place: the recorded reactor's first frame, or"
         " a calibration live)",
     )
+    parser.add_argument(
+        "--mirror",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also train on every recording mirrored left for right, both partners"
+        " (default; --no-mirror: the recordings only, as the paper)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and split")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -114,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             shortcut=args.shortcut,
             actor_place=args.actor_place,
+            mirror=args.mirror,
         )
     except InteractionError as exc:
         raise CliError(str(exc)) from exc

@@ -58,6 +58,10 @@ def test_dry_run_on_the_synthetic_set(tmp_path):
     # the generalisation test: the replayed attack's height was not trained on
     assert report.replay["replayed_height_was_trained_on"] is False
     assert report.training["reactor_features"] == "nao_angles"
+    # Mirroring is on by default: each defender demonstration is retargeted mirrored too.
+    retargeted = report.training["retargeted_demonstrations"]
+    assert retargeted["demonstrations"] == 2 * report.training["recordings"]
+    assert retargeted["min_margin_m"] >= 0.01
     frames = report.replay["replayed_frames"]
     # Replay at the real rate skips (and counts) a frame only when this VM pauses the run
     # for a whole frame period, as a live sensor would lose it: every frame is accounted.
