@@ -6,6 +6,7 @@ The public names are re-exported here. ``evaluate`` stays the submodule
 functions load matplotlib on first use only.
 """
 
+from interaction.augment import mirrored
 from interaction.baselines import LinearBaseline, MeanPoseBaseline, RidgeMap
 from interaction.bodyframe import from_body_frame, heading_angle, to_body_frame
 from interaction.datasets import Recording, load_dataset, plan_dataset, read_manifest
@@ -81,6 +82,7 @@ __all__ = [
     "load_dataset",
     "load_model",
     "make_features",
+    "mirrored",
     "plan_dataset",
     "read_manifest",
     "register_feature_kind",
