@@ -1,10 +1,10 @@
 """Mirror augmentation: every training recording also seen reflected left for right.
 
 A punch thrown with the right hand, mirrored, is one thrown with the left, met by the
-mirrored defence. Few people are recorded (SBU: 7), and each has a favourite side; the
-mirrored copies let the posture spaces and the map see both sides of every person. Both
-partners are reflected in one plane, so where they stand relative to each other is kept
-(reflected too).
+mirrored defence. Few people are recorded (SBU: 7), so one person's habit (a hand, a way
+to turn) is easily learnt as a rule; the mirrored copies show every person on both sides.
+Both partners are reflected in one plane, so where they stand relative to each other is
+kept (reflected too).
 """
 
 from __future__ import annotations

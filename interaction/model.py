@@ -165,8 +165,8 @@ class ModelConfig:
         mirror: Also train on every recording reflected left for right
             (:mod:`interaction.augment`), both partners together: twice the frames, each
             person seen on both sides. Validation and cross-validation folds keep a
-            recording and its mirror together. Needs the reactors' skeletons (not
-            ``reactor_targets``).
+            recording and its mirror together. Given ``reactor_targets`` must then cover
+            the mirrors too (see :func:`fit_interaction_model`).
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
             recordings are held out (whole recordings when the data name no people, or

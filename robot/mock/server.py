@@ -216,10 +216,10 @@ def spawn_mock_process(
             text = port_file.read_text().strip()
             if text:
                 port_file.unlink()
-                if log_dir is not None:
+                if log_dir is not None:  # the folder held only the port file
                     shutil.rmtree(temp_dir, ignore_errors=True)
-                    return MockRobotProcess(process, host, int(text), log_path)
-                return MockRobotProcess(process, host, int(text), log_path, temp_dir)
+                owned = temp_dir if log_dir is None else None
+                return MockRobotProcess(process, host, int(text), log_path, owned)
         if process.poll() is not None:
             log = log_path.read_text(errors="replace").strip()
             shutil.rmtree(temp_dir, ignore_errors=True)
