@@ -448,7 +448,9 @@ def test_a_jump_between_streamed_commands_is_limited_to_max_velocity(sim, start_
     with connect(shim) as session:
         motion = session.service("ALMotion")
         motion.wakeUp()
-        for target in (0.0, 1.5, -1.5, 1.5):
+        # Each jump would need over 0.24 s between the calls to pass unclamped: a VM pause
+        # (up to ~0.1 s here) cannot make room for it.
+        for target in (0.0, 2.0, -2.0, 2.0):
             motion.setAngles("HeadYaw", target, 1.0)
         status = session.call("Shim.getStatus")
     sent = [p[1][0] for p in forwarded(sim, "ALMotion.setAngles") if p[0] == ["HeadYaw"]]
