@@ -210,7 +210,8 @@ def plain_spaces(train, base):
     """A model holding only posture spaces fitted on ``train`` as it is (no training): the
     spaces of the baselines, whatever the nets' options."""
     return fit_interaction_model(
-        train, replace(base, net="fnn", mirror=False, actor_place=False, epochs=0)
+        train,
+        replace(base, net="fnn", mirror=False, actor_place=False, epochs=0, shortcut="none"),
     )
 
 
