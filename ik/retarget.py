@@ -127,6 +127,10 @@ class RetargetConfig:
         hand_opening: ``LHand``/``RHand`` of every pose (0 closed, 1 open). The skeletons
             carry no hand state; half open keeps the hands off both stops, so the safety
             chain's hand margin never has to move them.
+        arm_margin: distance the arm solutions keep from each arm joint's hard stops
+            [rad]. The default is the safety chain's default margin
+            (:class:`robot.safety.SafetyConfig`), so a straight arm (ElbowRoll at its
+            stop) reaches the chain already inside it and is not clamped there.
     """
 
     margin: float = 0.01
@@ -139,6 +143,7 @@ class RetargetConfig:
     foot_forward_range: tuple[float, float] = (-0.06, 0.08)
     foot_outward_range: tuple[float, float] = (-0.01, 0.06)
     hand_opening: float = 0.5
+    arm_margin: float = 0.02
 
     def __post_init__(self) -> None:
         checks = {
@@ -155,13 +160,14 @@ class RetargetConfig:
             "foot_forward_range": self.foot_forward_range[0] < self.foot_forward_range[1],
             "foot_outward_range": self.foot_outward_range[0] < self.foot_outward_range[1],
             "hand_opening": 0.0 <= self.hand_opening <= 1.0,
+            "arm_margin": 0.0 <= self.arm_margin <= 0.2,
         }
         bad = [f"{k}={getattr(self, k)!r}" for k, ok in checks.items() if not ok]
         if bad:
             raise KinematicModelError(
                 "invalid RetargetConfig: " + ", ".join(bad) + " (margin in [0, 0.04) m,"
                 " max_tilt in [0, 0.5] rad, leg_height_range within [0.12, 0.2029) m,"
-                " hand_opening in [0, 1])"
+                " hand_opening in [0, 1], arm_margin in [0, 0.2] rad)"
             )
 
 
@@ -262,8 +268,8 @@ class Retargeter:
                 shoulder=tuple(shoulder[i].tolist()),
                 upper=tuple(upper[i].tolist()),
                 fore=tuple(fore[i].tolist()),
-                lower=tuple(NAO_V6.lower[_ARM_INDEX[i]].tolist()),
-                upper_limit=tuple(NAO_V6.upper[_ARM_INDEX[i]].tolist()),
+                lower=tuple((NAO_V6.lower[_ARM_INDEX[i]] + cfg.arm_margin).tolist()),
+                upper_limit=tuple((NAO_V6.upper[_ARM_INDEX[i]] - cfg.arm_margin).tolist()),
                 elbow_sign=sign,
                 rest_yaw=float(standinit[i, 2]),
                 seeds=tuple(tuple(seed[i].tolist()) for seed in seeds),
@@ -570,11 +576,12 @@ class Retargeter:
         For postures that did not come from a skeleton: a posture-space model's output is
         a combination of retargeted postures, and a combination of balanced postures need
         not balance, nor keep both soles flat on one plane. Arms, head and hands are kept
-        (clipped into the limits); the legs are read back as the retargeter's own inputs
-        (the soles' mean normal as the ground normal, tilt limited to ``max_tilt``; each
-        ankle's offset from its hip; the lower ankle's height) and solved again exactly as
-        :meth:`retarget` solves them: analytic legs, feet moved under the centre of mass,
-        then less tilt, offset and squat where that is not enough. HipYawPitch becomes 0.
+        (clipped into the limits, the arms into ``arm_margin``); the legs are read back as
+        the retargeter's own inputs (the soles' mean normal as the ground normal, tilt
+        limited to ``max_tilt``; each ankle's offset from its hip; the lower ankle's
+        height) and solved again exactly as :meth:`retarget` solves them: analytic legs,
+        feet moved under the centre of mass, then less tilt, offset and squat where that
+        is not enough. HipYawPitch becomes 0.
 
         Args:
             angles: ``(26,)`` or ``(T, 26)`` NAO angles in JOINT_NAMES order [rad].
@@ -592,6 +599,10 @@ class Retargeter:
         if not np.isfinite(q).all():
             raise KinematicModelError("rebalance: non-finite NAO angles")
         q = clip_to_limits(q.reshape(-1, N_JOINTS))
+        # Arms inside arm_margin, as retarget() solves them (no arm limit is coupled).
+        arms = _ARM_INDEX.ravel()
+        margin = self.config.arm_margin
+        q[:, arms] = np.clip(q[:, arms], NAO_V6.lower[arms] + margin, NAO_V6.upper[arms] - margin)
         q[:, _HIP_YAW_PITCH] = 0.0
         rot, pos = self.model.link_poses(q)
         normals = rot[:, self._sole_links][..., 2]  # (T, 2, 3): each sole's z axis

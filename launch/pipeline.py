@@ -192,6 +192,14 @@ def model_config(config: LaunchConfig) -> Any:
     )
 
 
+def retargeter_for(config: LaunchConfig) -> Any:
+    """The retargeter whose arms keep the streamer's margin from the hard stops, so the
+    safety chain does not have to clamp a straight arm."""
+    from ik.retarget import RetargetConfig, Retargeter
+
+    return Retargeter(config=RetargetConfig(arm_margin=config.streamer.margin_rad))
+
+
 def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> TrainedModel:
     """Fit the interaction model for ``config.run.mode`` on ``data.training``.
 
@@ -201,12 +209,11 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
     Raises:
         PipelineError: retargeting or training failed.
     """
-    from ik.retarget import Retargeter
     from interaction.augment import mirrored
     from interaction.exceptions import InteractionError
     from interaction.model import fit_interaction_model
 
-    retargeter = Retargeter()
+    retargeter = retargeter_for(config)
     mode = config.run.mode
     cfg = model_config(config)
     info: dict[str, Any] = {
@@ -506,7 +513,6 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
     replay (not a live stream, not a safety test) whose every kept frame is known.
     """
     from ik.exceptions import IkError
-    from ik.retarget import Retargeter
 
     n = len(data.replay)
     seqs = np.array(result.seqs, dtype=int)
@@ -522,7 +528,7 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
     ):
         return {"measured": False}
     try:
-        truth = Retargeter().retarget(data.replay_reactor).angles
+        truth = retargeter_for(config).retarget(data.replay_reactor).angles
     except IkError as exc:
         return {"measured": False, "why": str(exc)[:120]}
     produced = np.array(result.targets)

@@ -82,6 +82,9 @@ def test_a_mix_of_balanced_postures_that_falls_is_rebalanced():
     assert np.all(result.margin >= RETARGETER.config.margin)
 
 
+ARM_JOINTS = ("ShoulderPitch", "ShoulderRoll", "ElbowYaw", "ElbowRoll")
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.integers(min_value=0, max_value=2**32 - 1))
 def test_any_in_range_posture_gives_balanced_flat_feet_or_a_clear_error(seed):
@@ -93,9 +96,15 @@ def test_any_in_range_posture_gives_balanced_flat_feet_or_a_clear_error(seed):
         assert "cannot be balanced" in str(exc)
         return
     _check_balanced_and_flat(result.angles)
-    arms = [i for i in NOT_LEGS if NAO_V6.names[i] not in ("LHipYawPitch", "RHipYawPitch")]
-    # (clipped into every limit, coupled tables included, as the rest of ik clips)
-    np.testing.assert_allclose(result.angles[0, arms], clip_to_limits(q)[arms])
+    kept = [i for i in NOT_LEGS if NAO_V6.names[i] not in ("LHipYawPitch", "RHipYawPitch")]
+    # Clipped into every limit, coupled tables included, as the rest of ik clips; the arm
+    # joints also into the retargeter's arm margin.
+    expected = clip_to_limits(q)
+    margin = RETARGETER.config.arm_margin
+    for i in kept:
+        if NAO_V6.names[i][1:] in ARM_JOINTS:
+            expected[i] = np.clip(expected[i], NAO_V6.lower[i] + margin, NAO_V6.upper[i] - margin)
+    np.testing.assert_allclose(result.angles[0, kept], expected[kept])
 
 
 def test_bad_postures_raise_clear_errors():

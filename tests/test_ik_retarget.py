@@ -157,6 +157,35 @@ def test_hands_are_held_half_open_where_the_safety_chain_leaves_them_alone():
         RetargetConfig(hand_opening=1.5)
 
 
+def test_straight_arms_stay_inside_the_safety_chains_margin():
+    # Both arms straight out in front (a punch): ElbowRoll at its hard stop.
+    q = NAO_V6.posture("StandInit").copy()
+    for side, stop in (("L", NAO_V6.upper), ("R", NAO_V6.lower)):
+        q[NAO_V6.index(f"{side}ShoulderPitch")] = 0.2
+        q[NAO_V6.index(f"{side}ShoulderRoll")] = 0.0
+        q[NAO_V6.index(f"{side}ElbowRoll")] = stop[NAO_V6.index(f"{side}ElbowRoll")]
+    skeleton = skeleton_on_nao(q)
+    pitches = [NAO_V6.index(f"{side}ShoulderPitch") for side in "LR"]
+
+    def arm_clamps(retargeter):
+        angles = retargeter.retarget(skeleton).angles[0]
+        clamps = apply_limits(angles, angles, 0.012, 0.012).clamps  # default 0.02 rad margin
+        return angles, [c.joint for c in clamps if c.joint in ("LElbowRoll", "RElbowRoll")]
+
+    angles, clamped = arm_clamps(RETARGETER)
+    assert clamped == []
+    for side, sign in (("L", -1.0), ("R", 1.0)):
+        i = NAO_V6.index(f"{side}ElbowRoll")
+        stop = NAO_V6.upper[i] if sign < 0 else NAO_V6.lower[i]
+        assert angles[i] == pytest.approx(stop + sign * 0.02, abs=1e-9)
+    np.testing.assert_allclose(angles[pitches], 0.2, atol=0.05)  # still pointing forward
+    # Without the arm margin the straight arm arrives at the stop and is clamped.
+    _, clamped = arm_clamps(Retargeter(MODEL, RetargetConfig(arm_margin=0.0)))
+    assert sorted(clamped) == ["LElbowRoll", "RElbowRoll"]
+    with pytest.raises(KinematicModelError, match="arm_margin"):
+        RetargetConfig(arm_margin=-0.01)
+
+
 def _stand_skeleton() -> np.ndarray:
     return skeleton_on_nao(NAO_V6.posture("StandInit"), yaw=0.0, scale=7.5)
 
