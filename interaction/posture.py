@@ -144,13 +144,7 @@ class PostureSpace:
         Raises:
             PostureSpaceError: Last dimension is not D, or values are not finite.
         """
-        x = np.asarray(features, dtype=np.float64)
-        if x.ndim < 1 or x.shape[-1] != self.feature_dim:
-            raise PostureSpaceError(
-                f"project needs features (..., {self.feature_dim}), got shape {x.shape}"
-            )
-        if not np.all(np.isfinite(x)):
-            raise PostureSpaceError("project got NaN or infinite features")
+        x = _checked(features, self.feature_dim, "project", "features")
         return (x - self.mean) @ self.components.T
 
     def back_project(self, postures: np.ndarray) -> np.ndarray:
@@ -159,13 +153,7 @@ class PostureSpace:
         Raises:
             PostureSpaceError: Last dimension is not k, or values are not finite.
         """
-        z = np.asarray(postures, dtype=np.float64)
-        if z.ndim < 1 or z.shape[-1] != self.dim:
-            raise PostureSpaceError(
-                f"back_project needs postures (..., {self.dim}), got shape {z.shape}"
-            )
-        if not np.all(np.isfinite(z)):
-            raise PostureSpaceError("back_project got NaN or infinite postures")
+        z = _checked(postures, self.dim, "back_project", "postures")
         return self.mean + z @ self.components
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -194,3 +182,13 @@ class PostureSpace:
         return cls(
             arrays["mean"], arrays["components"], arrays["explained_variance"], float(total[0])
         )
+
+
+def _checked(values: np.ndarray, dim: int, method: str, what: str) -> np.ndarray:
+    """``values`` as float64 ``(..., dim)``, finite, or a PostureSpaceError naming them."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim < 1 or x.shape[-1] != dim:
+        raise PostureSpaceError(f"{method} needs {what} (..., {dim}), got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise PostureSpaceError(f"{method} got NaN or infinite {what}")
+    return x

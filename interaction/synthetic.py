@@ -101,28 +101,16 @@ def _length(a: str, b: str) -> float:
     return float(np.linalg.norm(_REST_SKELETON[_J[a]] - _REST_SKELETON[_J[b]]))
 
 
-def _place_arm(frames: np.ndarray, side: str, hand_target: np.ndarray, bend: np.ndarray) -> None:
-    s, e, h = _J[f"{side}_shoulder"], _J[f"{side}_elbow"], _J[f"{side}_hand"]
-    elbow, hand = _two_link(
-        frames[:, s],
-        hand_target,
-        _length(f"{side}_shoulder", f"{side}_elbow"),
-        _length(f"{side}_elbow", f"{side}_hand"),
-        bend,
+def _place_limb(
+    frames: np.ndarray, side: str, limb: str, end_target: np.ndarray, bend: np.ndarray
+) -> None:
+    """Put a two-link limb's middle and end joints (``limb``: ``"arm"`` = shoulder, elbow,
+    hand; ``"leg"`` = hip, knee, foot) so that the end reaches ``end_target``."""
+    names = ("shoulder", "elbow", "hand") if limb == "arm" else ("hip", "knee", "foot")
+    root, mid, end = (f"{side}_{n}" for n in names)
+    frames[:, _J[mid]], frames[:, _J[end]] = _two_link(
+        frames[:, _J[root]], end_target, _length(root, mid), _length(mid, end), bend
     )
-    frames[:, e], frames[:, h] = elbow, hand
-
-
-def _place_leg(frames: np.ndarray, side: str, foot_target: np.ndarray, bend: np.ndarray) -> None:
-    hip, knee, foot = _J[f"{side}_hip"], _J[f"{side}_knee"], _J[f"{side}_foot"]
-    k, f = _two_link(
-        frames[:, hip],
-        foot_target,
-        _length(f"{side}_hip", f"{side}_knee"),
-        _length(f"{side}_knee", f"{side}_foot"),
-        bend,
-    )
-    frames[:, knee], frames[:, foot] = k, f
 
 
 def _blend(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -203,12 +191,16 @@ def sparring_recording(
         rest_hand = attacker[:, _J["r_hand"]]
         # The fist goes to the defender's centre line at the target height.
         target = np.array([0.0, height, distance - 0.22])
-        _place_arm(attacker, "r", _blend(rest_hand, target, out), np.array([-1.0, -1.0, 0.0]))
+        _place_limb(
+            attacker, "r", "arm", _blend(rest_hand, target, out), np.array([-1.0, -1.0, 0.0])
+        )
         # Defender: both forearms up across the path, hands at the punch height.
         for side, x in (("l", 0.10), ("r", -0.10)):
             rest = defender[:, _J[f"{side}_hand"]]
             block = np.array([x, height, 0.30])
-            _place_arm(defender, side, _blend(rest, block, guard), np.array([np.sign(x), -1, 0]))
+            _place_limb(
+                defender, side, "arm", _blend(rest, block, guard), np.array([np.sign(x), -1, 0])
+            )
     else:
         # The right foot goes up and out to the defender at the target height.
         target = np.array([-0.05, height, distance - 0.30])
@@ -218,10 +210,12 @@ def sparring_recording(
         for side, x in (("l", 0.12), ("r", -0.12)):
             rest = defender[:, _J[f"{side}_hand"]]
             block = np.array([x, max(height, 0.8), 0.35])
-            _place_arm(defender, side, _blend(rest, block, guard), np.array([np.sign(x), 0, -1]))
+            _place_limb(
+                defender, side, "arm", _blend(rest, block, guard), np.array([np.sign(x), 0, -1])
+            )
     for side in ("l", "r"):
-        _place_leg(attacker, side, attacker_foot[side], knee_forward)
-        _place_leg(defender, side, _REST_SKELETON[_J[f"{side}_foot"]], knee_forward)
+        _place_limb(attacker, side, "leg", attacker_foot[side], knee_forward)
+        _place_limb(defender, side, "leg", _REST_SKELETON[_J[f"{side}_foot"]], knee_forward)
 
     name = f"synthetic/{kind}/h{height:.3f}_v{speed:.2f}"
     return Recording(
