@@ -211,15 +211,7 @@ def plain_spaces(train, base):
     spaces of the baselines, whatever the nets' options."""
     return fit_interaction_model(
         train,
-        replace(
-            base,
-            net="fnn",
-            mirror=False,
-            mirror_ensemble=False,
-            actor_place=False,
-            epochs=0,
-            shortcut="none",
-        ),
+        replace(base, net="fnn", mirror=False, actor_place=False, epochs=0, shortcut="none"),
     )
 
 
@@ -284,11 +276,6 @@ def run_case(data, dataset, interaction, base, rnn_epochs, extra=(), fnn_trainer
         "fnn_lm": (fnn.metadata.get("blend") or {}).get("net_share"),
         "rnn_br": (rnn.metadata.get("blend") or {}).get("net_share"),
     }
-    if base.mirror_ensemble:  # each member's share: with the mirrors, without
-        out["member_net_shares"] = {
-            key: [m["net_share"] for m in model.metadata["members"]]
-            for key, model in (("fnn_lm", fnn), ("rnn_br", rnn))
-        }
     out["train_seconds"] = {
         "fnn_lm": fnn_s,
         "rnn_br": rnn_s,
@@ -404,12 +391,6 @@ def main(argv=None) -> int:
         help="the nets also train on every recording mirrored left for right (default)",
     )
     parser.add_argument(
-        "--mirror-ensemble",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="each net is the mean of one trained with the mirrors and one without",
-    )
-    parser.add_argument(
         "--all-folds",
         action="store_true",
         help="also hold out every participant in turn (K3HI: 5 folds) and pool the MPJPE",
@@ -429,7 +410,6 @@ def main(argv=None) -> int:
         shortcut=args.shortcut,
         actor_place=args.actor_place,
         mirror=args.mirror,
-        mirror_ensemble=args.mirror_ensemble,
     )
     cases = ["sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking"]
     cases = args.cases or (["sbu/punching"] if args.quick else cases)
@@ -446,7 +426,6 @@ def main(argv=None) -> int:
         "shortcut": args.shortcut or "default (blend)",
         "actor_place": args.actor_place,
         "mirror": args.mirror,
-        "mirror_ensemble": args.mirror_ensemble,
         "train_extra": args.train_extra,
         "cases": {},
     }

@@ -44,7 +44,7 @@ from interaction.datasets import Recording
 from interaction.exceptions import InteractionError
 from interaction.features import FEATURE_KINDS, PostureFeatures, features_from_json, make_features
 from interaction.layouts import HUMAN_JOINTS
-from interaction.mapping import SHORTCUT_WEIGHTS, Mapping
+from interaction.mapping import Mapping
 from interaction.nets import (
     MinMaxScaling,
     SequenceObjective,
@@ -167,14 +167,6 @@ class ModelConfig:
             person seen on both sides. Validation and cross-validation folds keep a
             recording and its mirror together. Given ``reactor_targets`` must then cover
             the mirrors too (see :func:`fit_interaction_model`).
-        mirror_ensemble: With ``mirror``: train two nets, one on the recordings and their
-            mirrors, one on the recordings alone (the same posture spaces and scalings,
-            the same seed, each with its own blend and half the time budget), and answer
-            with the mean of the two. Stored as one net of twice the hidden units (an
-            Elman net's recurrent weights block-diagonal). The mean's error per joint and
-            frame is never more than the two nets' mean error with position features
-            (triangle inequality; back-projection is affine), and
-            mirroring helps some people and costs others.
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
             recordings are held out (whole recordings when the data name no people, or
@@ -205,7 +197,6 @@ class ModelConfig:
     linear_history: int | None = None
     actor_place: bool = False
     mirror: bool = True
-    mirror_ensemble: bool = False
 
     def __post_init__(self) -> None:
         problems = []
@@ -248,10 +239,6 @@ class ModelConfig:
             problems.append(f"epochs must be >= 0, got {self.epochs}")
         if not self.time_limit > 0:
             problems.append(f"time_limit must be > 0 s, got {self.time_limit}")
-        if self.mirror_ensemble and not self.mirror:
-            problems.append(
-                "mirror_ensemble needs mirror (it pairs a mirrored net with a plain one)"
-            )
         if problems:
             raise InteractionError("invalid model configuration: " + "; ".join(problems))
 
@@ -278,8 +265,7 @@ class ModelConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ModelFileError(f"model config has unknown keys: {', '.join(unknown)}")
-        # Files older than these options: not mirrored, one net.
-        values = {"mirror": False, "mirror_ensemble": False} | dict(data)
+        values = {"mirror": False} | dict(data)  # files older than the option: not mirrored
         if values.get("time_limit") is None:
             values["time_limit"] = math.inf
         try:
@@ -828,6 +814,9 @@ def fit_interaction_model(
     train_idx = _with_copies(train_idx, n_originals, copies)
     val_idx = _with_copies(val_idx, n_originals, copies)
     folds = [_with_copies(f, n_originals, copies) for f in holdout_folds(originals)]
+    net = build_net(cfg.net, x[0].shape[1], cfg.hidden, y[0].shape[1], cfg.seed)
+    shortcut: dict[str, np.ndarray] = {}
+    ridge = None
     # The blend's linear part has its own window (the Elman net's 2 previous postures are
     # too few for a linear map: measured 119.5 mm against 117.5 with the FNN's 10 on K3HI).
     linear_history = history
@@ -846,56 +835,98 @@ def fit_interaction_model(
         ]
         linear_scaling = fit_scaling(np.concatenate(linear_windows))
         x_linear = [linear_scaling.apply(w) for w in linear_windows]
-    # Members: the net on every recording (and mirror), and with mirror_ensemble a second
-    # one on the recordings alone, in the same spaces and scalings; their outputs averaged.
-    members = [(train_idx, val_idx, folds)]
-    if cfg.mirror_ensemble:
+    if shortcut_kind in ("ridge", "blend"):
+        # On every training recording: the closed form needs no validation split (its
+        # penalty is chosen by cross-validation).
+        ridge = _fit_ridge(x_linear, y, folds, cfg.ridge_penalty)
+    if shortcut_kind == "ridge":
+        shortcut = {"shortcut.weight": ridge.weights.T, "shortcut.bias": ridge.bias}
+        # The net learns what the linear map leaves.
+        y = [t - ridge.predict(w) for w, t in zip(x, y, strict=True)]
+        if trainer != "br":
+            # Start as exactly the linear map. Not for trainbr: with zero output weights
+            # its hidden layer has no gradient, the effective parameters fall to zero and
+            # alpha crushes every weight (measured: all weights ~1e-80 by epoch 7).
+            with torch.no_grad():
+                net.output.weight.zero_()
+                net.output.bias.zero_()
+    problem = SequenceObjective(
+        net,
+        [x[i] for i in train_idx],
+        [y[i] for i in train_idx],
+        [x[i] for i in val_idx],
+        [y[i] for i in val_idx],
+    )
+    refit = trainer == "br" and shortcut_kind == "blend" and bool(val_idx)
+    # A trainbr blend trains twice (see ModelConfig.shortcut): the first run gets half of
+    # what is left, the second the rest.
 
-        def originals_only(indices: Sequence[int]) -> list[int]:
-            return [i for i in indices if i < n_originals]
-
-        members.append(
-            (originals_only(train_idx), originals_only(val_idx), holdout_folds(originals))
-        )
-    trained: list[_Member] = []
-    for k, (member_train, member_val, member_folds) in enumerate(members):
-        # Each member gets an equal part of what is left of the whole fit's budget (posture
-        # spaces, ridge CV and every run), less 2 % for what follows the last run (a
-        # trainer stops within one epoch of its limit).
+    def remaining(share: float = 1.0) -> float:
+        # The budget is the whole fit's: posture spaces, ridge CV and both runs, less 2 %
+        # for what follows the last run (a trainer stops within one epoch of its limit).
         left = 0.98 * cfg.time_limit - (time.perf_counter() - started)
-        deadline = time.perf_counter() + left / (len(members) - k)
-        trained.append(
-            _fit_member(
-                cfg,
-                _MemberData(
-                    x,
-                    y,
-                    x_linear,
-                    targets,
-                    [actor_space.project(f) for f in actor_feats],
-                    places,
-                    member_train,
-                    member_val,
-                    member_folds,
-                ),
+        return max(left * share, 0.05 * cfg.time_limit)
+
+    result = _train(trainer, problem, cfg, progress, remaining(0.5 if refit else 1.0))
+    set_flat_weights(net, result.weights)
+    blend: dict[str, Any] = {}
+    share = 1.0  # the net's share of the output (1 unless blended)
+    if shortcut_kind == "blend":
+        blend_errors: dict[str, float] = {}
+        if val_idx:
+            plain = Mapping(
+                cfg.net,
                 history,
                 in_scaling,
                 out_scaling,
-                deadline,
-                progress,
+                net_arrays(net),
+                extra_inputs=PLACE_DIM if cfg.actor_place else 0,
             )
-        )
-    first = trained[0]
-    arrays = _averaged_nets(cfg.net, [m.arrays for m in trained])
-    result, ridge, blend = first.result, first.ridge, first.blend
-    if blend:
-        blend = blend | {"linear_history": linear_history}
+            part = _fit_ridge(
+                [x_linear[i] for i in train_idx],
+                [y[i] for i in train_idx],
+                [],
+                cfg.ridge_penalty,
+                alpha=ridge.alpha,
+            )
+            share, blend_errors = _blend_share(
+                plain,
+                part,
+                [actor_space.project(actor_feats[i]) for i in val_idx],
+                [places[i] for i in val_idx],
+                [x_linear[i] for i in val_idx],
+                [targets[i] for i in val_idx],
+                out_scaling,
+            )
+        chooser = None
+        if refit and share > 0:
+            # trainbr needs no validation data: the share was chosen with a net trained
+            # on the training part; the net kept is trained the same way, from the same
+            # start, on every recording (the paper's trainbr net, then blended).
+            chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
+            set_flat_weights(net, problem.w0)
+            problem = SequenceObjective(net, x, y)
+            result = _train(trainer, problem, cfg, progress, remaining())
+            set_flat_weights(net, result.weights)
+        shortcut = {
+            "shortcut.weight": (1.0 - share) * ridge.weights.T,
+            "shortcut.bias": (1.0 - share) * ridge.bias,
+        }
+        blend = {
+            "net_share": share,
+            "validation_mse": blend_errors,
+            "chooser": chooser,
+            "linear_history": linear_history,
+        }
+    arrays = net_arrays(net)
+    arrays["output.weight"] = share * arrays["output.weight"]
+    arrays["output.bias"] = share * arrays["output.bias"]
     mapping = Mapping(
         cfg.net,
         history,
         in_scaling,
         out_scaling,
-        arrays,
+        arrays | shortcut,
         linear_history if linear_scaling is not None else None,
         linear_scaling,
         PLACE_DIM if cfg.actor_place else 0,
@@ -929,184 +960,7 @@ def fit_interaction_model(
         },
         "versions": _versions(),
     }
-    if len(trained) > 1:
-        # What trained each member; train_seconds above is then the members' sum.
-        metadata["training"]["train_seconds"] = sum(m.result.seconds for m in trained)
-        metadata["members"] = [
-            {
-                "trained_on": on,
-                "net_share": (m.blend or {}).get("net_share"),
-                "epochs": m.result.epochs,
-                "stop_reason": m.result.stop_reason,
-                "train_seconds": m.result.seconds,
-            }
-            for on, m in zip(("recordings and mirrors", "recordings"), trained, strict=True)
-        ]
     return InteractionModel(a_enc, r_enc, actor_space, reactor_space, mapping, cfg, metadata)
-
-
-@dataclass(frozen=True)
-class _MemberData:
-    """What every member of a fit shares: all recordings' scaled windows and targets
-    (mirrors included), and which of them this member trains on."""
-
-    x: list[np.ndarray]
-    y: list[np.ndarray]
-    x_linear: list[np.ndarray]
-    targets: list[np.ndarray]  # unscaled reactor postures, for the blend's share
-    actor_postures: list[np.ndarray]
-    places: list[np.ndarray | None]
-    train_idx: list[int]
-    val_idx: list[int]
-    folds: list[list[int]]
-
-
-@dataclass(frozen=True)
-class _Member:
-    """One trained net: its arrays (output scaled by its blend share, shortcut included),
-    its last training run, its ridge map and its blend record."""
-
-    arrays: dict[str, np.ndarray]
-    result: TrainResult
-    ridge: RidgeMap | None
-    blend: dict[str, Any]
-
-
-def _fit_member(
-    cfg: ModelConfig,
-    data: _MemberData,
-    history: int,
-    in_scaling: MinMaxScaling,
-    out_scaling: MinMaxScaling,
-    deadline: float,
-    progress: Callable[[EpochRecord], None] | None,
-) -> _Member:
-    """Train one net on ``data``'s recordings, with its shortcut (see ModelConfig)."""
-    trainer, shortcut_kind = cfg.resolved_trainer, cfg.resolved_shortcut
-    train_idx, val_idx = data.train_idx, data.val_idx
-    mine = sorted(train_idx + val_idx)
-    position = {i: k for k, i in enumerate(mine)}
-    folds = [[position[i] for i in f if i in position] for f in data.folds]
-    x, y, x_linear = data.x, data.y, data.x_linear
-    net = build_net(cfg.net, x[0].shape[1], cfg.hidden, y[0].shape[1], cfg.seed)
-    shortcut: dict[str, np.ndarray] = {}
-    ridge = None
-    if shortcut_kind in ("ridge", "blend"):
-        # On every training recording: the closed form needs no validation split (its
-        # penalty is chosen by cross-validation).
-        ridge = _fit_ridge(
-            [x_linear[i] for i in mine], [y[i] for i in mine], folds, cfg.ridge_penalty
-        )
-    if shortcut_kind == "ridge":
-        shortcut = {"shortcut.weight": ridge.weights.T, "shortcut.bias": ridge.bias}
-        # The net learns what the linear map leaves.
-        y = [t - ridge.predict(w) for w, t in zip(x, y, strict=True)]
-        if trainer != "br":
-            # Start as exactly the linear map. Not for trainbr: with zero output weights
-            # its hidden layer has no gradient, the effective parameters fall to zero and
-            # alpha crushes every weight (measured: all weights ~1e-80 by epoch 7).
-            with torch.no_grad():
-                net.output.weight.zero_()
-                net.output.bias.zero_()
-    problem = SequenceObjective(
-        net,
-        [x[i] for i in train_idx],
-        [y[i] for i in train_idx],
-        [x[i] for i in val_idx],
-        [y[i] for i in val_idx],
-    )
-    refit = trainer == "br" and shortcut_kind == "blend" and bool(val_idx)
-    # A trainbr blend trains twice (see ModelConfig.shortcut): the first run gets half of
-    # what is left of this member's budget, the second the rest.
-
-    def remaining(share: float = 1.0) -> float:
-        return max((deadline - time.perf_counter()) * share, 0.05 * cfg.time_limit)
-
-    result = _train(trainer, problem, cfg, progress, remaining(0.5 if refit else 1.0))
-    set_flat_weights(net, result.weights)
-    blend: dict[str, Any] = {}
-    share = 1.0  # the net's share of the output (1 unless blended)
-    if shortcut_kind == "blend":
-        blend_errors: dict[str, float] = {}
-        if val_idx:
-            plain = Mapping(
-                cfg.net,
-                history,
-                in_scaling,
-                out_scaling,
-                net_arrays(net),
-                extra_inputs=PLACE_DIM if cfg.actor_place else 0,
-            )
-            part = _fit_ridge(
-                [x_linear[i] for i in train_idx],
-                [y[i] for i in train_idx],
-                [],
-                cfg.ridge_penalty,
-                alpha=ridge.alpha,
-            )
-            share, blend_errors = _blend_share(
-                plain,
-                part,
-                [data.actor_postures[i] for i in val_idx],
-                [data.places[i] for i in val_idx],
-                [x_linear[i] for i in val_idx],
-                [data.targets[i] for i in val_idx],
-                out_scaling,
-            )
-        chooser = None
-        if refit and share > 0:
-            # trainbr needs no validation data: the share was chosen with a net trained
-            # on the training part; the net kept is trained the same way, from the same
-            # start, on every recording (the paper's trainbr net, then blended).
-            chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
-            set_flat_weights(net, problem.w0)
-            problem = SequenceObjective(net, [x[i] for i in mine], [y[i] for i in mine])
-            result = _train(trainer, problem, cfg, progress, remaining())
-            set_flat_weights(net, result.weights)
-        shortcut = {
-            "shortcut.weight": (1.0 - share) * ridge.weights.T,
-            "shortcut.bias": (1.0 - share) * ridge.bias,
-        }
-        blend = {
-            "net_share": share,
-            "validation_mse": blend_errors,
-            "chooser": chooser,
-        }
-    arrays = net_arrays(net)
-    arrays["output.weight"] = share * arrays["output.weight"]
-    arrays["output.bias"] = share * arrays["output.bias"]
-    return _Member(arrays | shortcut, result, ridge, blend)
-
-
-def _averaged_nets(kind: str, members: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """One net whose output is the mean of the members' outputs (shortcuts included).
-
-    The members read the same scaled inputs and give the same scaled outputs, so side by
-    side they are one wider net: hidden layers stacked (an Elman net's recurrent weights
-    block-diagonal, each member's units fed back only to themselves), output layers and
-    shortcuts averaged. One member is returned as it is.
-    """
-    if len(members) == 1:
-        return dict(members[0])
-    n = len(members)
-    out = {
-        "hidden.weight": np.vstack([m["hidden.weight"] for m in members]),
-        "hidden.bias": np.concatenate([m["hidden.bias"] for m in members]),
-        "output.weight": np.hstack([m["output.weight"] for m in members]) / n,
-        "output.bias": sum(m["output.bias"] for m in members) / n,
-    }
-    if kind == "rnn":
-        sizes = [m["recurrent.weight"].shape[0] for m in members]
-        recurrent = np.zeros((sum(sizes), sum(sizes)))
-        at = 0
-        for m, size in zip(members, sizes, strict=True):
-            recurrent[at : at + size, at : at + size] = m["recurrent.weight"]
-            at += size
-        out["recurrent.weight"] = recurrent
-    for name in SHORTCUT_WEIGHTS:
-        if name in members[0]:
-            out[name] = sum(m[name] for m in members) / n
-    return out
 
 
 def _train(

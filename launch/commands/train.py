@@ -68,14 +68,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also train on every recording mirrored left for right, both partners"
         " (default; --no-mirror: the recordings only, as the paper)",
     )
-    parser.add_argument(
-        "--mirror-ensemble",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="with --mirror: the model is the mean of a net trained with the mirrors and one"
-        " trained without (ModelConfig.mirror_ensemble; default: ModelConfig's, off with"
-        " --no-mirror)",
-    )
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and split")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -130,11 +122,6 @@ def run(args: argparse.Namespace) -> int:
             shortcut=args.shortcut,
             actor_place=args.actor_place,
             mirror=args.mirror,
-            mirror_ensemble=(
-                args.mirror_ensemble
-                if args.mirror_ensemble is not None
-                else args.mirror and ModelConfig.mirror_ensemble
-            ),
         )
     except InteractionError as exc:
         raise CliError(str(exc)) from exc
