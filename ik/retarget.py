@@ -260,6 +260,9 @@ class Retargeter:
                     "retargeting needs the gripper in the forearm's x-z plane"
                 )
         cfg = self.config
+        # The arms' bounds [rad], (2, 4): the hard stops less arm_margin.
+        self._arm_lower = NAO_V6.lower[_ARM_INDEX] + cfg.arm_margin
+        self._arm_upper = NAO_V6.upper[_ARM_INDEX] - cfg.arm_margin
         standinit = NAO_V6.posture("StandInit")[_ARM_INDEX]
         seeds = (standinit, np.array([[0.3, 0.0, -1.2, -1.3], [0.3, 0.0, 1.2, 1.3]]))
         self._arm_solvers: list[ArmSolver] = []
@@ -268,8 +271,8 @@ class Retargeter:
                 shoulder=tuple(shoulder[i].tolist()),
                 upper=tuple(upper[i].tolist()),
                 fore=tuple(fore[i].tolist()),
-                lower=tuple((NAO_V6.lower[_ARM_INDEX[i]] + cfg.arm_margin).tolist()),
-                upper_limit=tuple((NAO_V6.upper[_ARM_INDEX[i]] - cfg.arm_margin).tolist()),
+                lower=tuple(self._arm_lower[i].tolist()),
+                upper_limit=tuple(self._arm_upper[i].tolist()),
                 elbow_sign=sign,
                 rest_yaw=float(standinit[i, 2]),
                 seeds=tuple(tuple(seed[i].tolist()) for seed in seeds),
@@ -600,9 +603,7 @@ class Retargeter:
             raise KinematicModelError("rebalance: non-finite NAO angles")
         q = clip_to_limits(q.reshape(-1, N_JOINTS))
         # Arms inside arm_margin, as retarget() solves them (no arm limit is coupled).
-        arms = _ARM_INDEX.ravel()
-        margin = self.config.arm_margin
-        q[:, arms] = np.clip(q[:, arms], NAO_V6.lower[arms] + margin, NAO_V6.upper[arms] - margin)
+        q[:, _ARM_INDEX] = np.clip(q[:, _ARM_INDEX], self._arm_lower, self._arm_upper)
         q[:, _HIP_YAW_PITCH] = 0.0
         rot, pos = self.model.link_poses(q)
         normals = rot[:, self._sole_links][..., 2]  # (T, 2, 3): each sole's z axis
