@@ -148,10 +148,59 @@ def test_velocity_check_between_consecutive_received_targets(awake, clock):
     motion.setAngles("HeadYaw", allowed * 0.999, 1.0)
     assert kinds(awake) == []
     clock.t += CYCLE
-    motion.setAngles("HeadYaw", allowed * 0.999 + allowed * 1.01, 1.0)
+    # The first step spent 99.9 % of the tolerance: the second gets its cycle and the rest.
+    left = VELOCITY_TOLERANCE - (allowed * 0.999 / V_HEAD_YAW - CYCLE)
+    second = V_HEAD_YAW * (CYCLE + left)
+    motion.setAngles("HeadYaw", allowed * 0.999 + second * 1.01, 1.0)
     [v] = awake.call("MockRobot.getViolations", [])
     assert (v["kind"], v["joint"]) == ("velocity", "HeadYaw")
-    assert v["upper"] == pytest.approx(allowed * 0.999 + allowed)
+    assert v["upper"] == pytest.approx(allowed * 0.999 + second)
+
+
+def test_velocity_tolerance_is_a_budget_not_granted_per_message(awake, clock):
+    # A burst of small steps, each within max_velocity * (dt + tolerance) of the one
+    # before, must not add up to more than max_velocity * (span + tolerance).
+    motion = awake.services["ALMotion"]
+    motion.setAngles("HeadYaw", -2.0, 1.0)
+    step = V_HEAD_YAW * (0.001 + VELOCITY_TOLERANCE) * 0.9
+    target = -2.0
+    for _ in range(20):
+        clock.t += 0.001
+        target += step
+        motion.setAngles("HeadYaw", target, 1.0)
+    flagged = [v for v in awake.call("MockRobot.getViolations", []) if v["kind"] == "velocity"]
+    assert len(flagged) >= 15
+    # Slow steps earn the budget back: after a rest, a step of the full tolerance passes.
+    clock.t += 1.0
+    motion.setAngles("HeadYaw", target, 1.0)
+    clock.t += CYCLE
+    motion.setAngles("HeadYaw", target - V_HEAD_YAW * (CYCLE + VELOCITY_TOLERANCE) * 0.999, 1.0)
+    assert len(awake.call("MockRobot.getViolations", [])) == len(flagged)
+
+
+def test_angle_interpolation_keeps_coupled_pairs_in_range_along_the_path(awake, clock):
+    head = NAO_V6.coupled[0]
+    # Both joints together: the end (2.0, 0.5) is outside the table; the pitch is held in.
+    awake.call(
+        "ALMotion.angleInterpolation",
+        [["HeadYaw", "HeadPitch"], [[2.0], [0.5]], [[1.0], [1.0]], True],
+    )
+    assert ("coupled_position", "HeadPitch") in kinds(awake)
+    advance(awake, clock, 1.5)
+    yaw, pitch = awake.call("ALMotion.getAngles", [["HeadYaw", "HeadPitch"], True])
+    assert yaw == pytest.approx(2.0)
+    assert pitch <= float(head.bounds(yaw)[1]) + 1e-9
+    # Ends in range, path not: pitch resting at 0.3 while yaw sweeps 0 -> 2.0 crosses the
+    # band at 1.53 rad where pitch may reach only 0.2.
+    awake.call("ALMotion.angleInterpolation", [["HeadYaw"], [[0.0]], [[1.0]], True])
+    awake.call("ALMotion.angleInterpolation", [["HeadPitch"], [[0.3]], [[1.0]], True])
+    advance(awake, clock, 1.5)
+    awake.call("MockRobot.reset", [])
+    awake.call("ALMotion.angleInterpolation", [["HeadYaw"], [[2.0]], [[1.0]], True])
+    [v] = awake.call("MockRobot.getViolations", [])
+    assert (v["kind"], v["joint"]) == ("coupled_position", "HeadPitch")
+    assert v["upper"] == pytest.approx(float(head.bounds(1.526988)[1]), abs=1e-6)
+    assert "angleInterpolation" in v["detail"]
 
 
 def test_velocity_tolerance_is_a_parameter(clock):

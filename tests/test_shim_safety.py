@@ -183,6 +183,30 @@ def test_a_clamped_step_leaves_half_the_tolerance_for_jitter():
     assert w == v + 0.01
 
 
+@pytest.mark.parametrize("gap", [0.0, 0.001, 0.004])
+def test_a_burst_of_small_steps_never_outruns_max_velocity(gap):
+    # Each step is within max_velocity * (dt + tolerance) of the one before: the
+    # tolerance must be spent once, not granted again with every message.
+    vmax = NAO_V6.joint("HeadYaw").max_velocity
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    net.set_base([0.0] * N, 0.0)
+    net.check_targets(["HeadYaw"], [-2.0], 1.0)
+    t, wanted, sent = 1.0, -2.0, []
+    for _ in range(40):
+        t += gap
+        wanted += 0.9 * vmax * (gap + TOL)
+        _, (v,) = net.check_targets(["HeadYaw"], [wanted], t)
+        sent.append((t, v))
+    for when, v in sent:
+        assert v + 2.0 <= vmax * (when - 1.0 + TOL) + 1e-9
+    assert net.clamps["HeadYaw"]["velocity"] >= 30
+    # Slower steps earn the tolerance back: after a rest a full-tolerance step passes.
+    last = sent[-1][1]
+    net.check_targets(["HeadYaw"], [last], t + 1.0)
+    _, (v,) = net.check_targets(["HeadYaw"], [last - 0.99 * vmax * (0.01 + TOL)], t + 1.01)
+    assert v == last - 0.99 * vmax * (0.01 + TOL)
+
+
 def test_speed_fractions_above_one_are_clamped_and_at_or_below_zero_refused():
     net = shim.SafetyNet(TABLE, "clamp")
     assert net.check_fraction(1.5, "fractionMaxSpeed") == 1.0
@@ -199,13 +223,58 @@ def test_trajectories_are_clamped_in_position_velocity_and_coupled_range():
     base = list(NAO_V6.posture("StandInit"))
     net.set_base(base, 0.0)
     lists, times = net.check_trajectory(
-        ["HeadYaw", "HeadPitch"], [[2.0, 2.0], [0.5, 0.5]], [[0.1, 1.0], [0.5, 1.0]], 0.0
+        ["HeadYaw", "HeadPitch"], [[0.9, 0.9], [0.5, 0.5]], [[0.1, 1.0], [0.5, 1.0]], 0.0
     )
     yaw, pitch = lists
     assert yaw[0] == pytest.approx(NAO_V6.joint("HeadYaw").max_velocity * 0.1)
-    assert yaw[1] == 2.0
-    assert pitch[1] <= float(NAO_V6.coupled[0].bounds(2.0)[1]) + 1e-12
+    assert yaw[1] == 0.9
+    # Each pitch keyframe is clamped at the yaw of its own time, interpolated.
+    yaw_then = float(np.interp(0.5, [0.0, 0.1, 1.0], [0.0, yaw[0], 0.9]))
+    bounds = NAO_V6.coupled[0].bounds
+    assert pitch == [
+        pytest.approx(float(bounds(yaw_then)[1])),
+        pytest.approx(float(bounds(0.9)[1])),
+    ]
     assert times == [[0.1, 1.0], [0.5, 1.0]]
+
+
+def _head_path_excess(lists, times, base):
+    """Worst excess [rad] of HeadPitch over the coupled table along linear keyframes."""
+    c = NAO_V6.coupled[0]
+    yaw_t, yaw = [0.0] + times[0], [base[0]] + lists[0]
+    pitch_t, pitch = [0.0] + times[1], [base[1]] + lists[1]
+    t = np.linspace(0.0, max(yaw_t[-1], pitch_t[-1]), 20001)
+    y, p = np.interp(t, yaw_t, yaw), np.interp(t, pitch_t, pitch)
+    lo, hi = c.bounds(y)
+    return float(np.max(np.maximum(p - hi, lo - p)))
+
+
+@pytest.mark.parametrize(
+    "lists, times",
+    [
+        # Yaw sweeps through the narrow band at 1.53 rad with pitch still high: each
+        # keyframe can be clamped into the table, the path between them cannot.
+        ([[2.0, 2.0], [0.5, 0.5]], [[0.1, 1.0], [0.5, 1.0]]),
+        ([[1.527, 0.0], [0.45, 0.45]], [[0.5, 1.0], [0.1, 1.0]]),
+        # Pitch resting at 0.3 while yaw alone goes 0 -> 2.0 (the ends are in range).
+        ([[2.0]], [[1.0]]),
+    ],
+)
+def test_a_trajectory_whose_path_leaves_the_coupled_range_is_refused(lists, times):
+    net = shim.SafetyNet(TABLE, "clamp")
+    base = [0.0] * N
+    base[TABLE.index["HeadPitch"]] = 0.3
+    net.set_base(base, 0.0)
+    joints = ["HeadYaw", "HeadPitch"][: len(lists)]
+    if len(lists) == 1:
+        lists, times = lists + [[0.3]], times + [[1.0]]  # for the reference path below
+    assert _head_path_excess(lists, times, [0.0, 0.3]) > 0.01  # the case is a real violation
+    before = net.last_command()
+    with pytest.raises(shim.ShimError, match="between keyframes") as info:
+        net.check_trajectory(joints, lists[: len(joints)], times[: len(joints)], 0.0)
+    assert info.value.type_name == "SafetyRefused"
+    assert net.last_command() == before  # nothing committed
+    assert net.refusals == 1
 
 
 @pytest.mark.parametrize(

@@ -35,8 +35,12 @@ with the joint, value and bound. Violation kinds:
   value of the independent joint (clamped);
 - ``"hip_conflict"``: LHipYawPitch and RHipYawPitch commanded to different values (L wins);
 - ``"velocity"``: for ``setAngles``/``changeAngles``, |Δtarget| > max_velocity ×
-  (Δt_arrival + ``velocity_tolerance``) between consecutive received targets of a joint
-  (Δt_arrival between their arrivals [s]); for ``angleInterpolation``, a keyframe
+  (Δt_arrival + slack) between consecutive received targets of a joint (Δt_arrival
+  between their arrivals [s]). The slack is ``velocity_tolerance`` at most and is a
+  budget, not a grant per message: a step spends what it takes beyond Δt_arrival and
+  slower steps earn it back, so no run of targets, however many and however small,
+  travels more than max_velocity × (its time span + ``velocity_tolerance``); for
+  ``angleInterpolation``, a keyframe
   segment faster than max_velocity. Motions the robot times itself (postures,
   ``angleInterpolationWithSpeed``, ``wakeUp``) restart a joint's reference;
 - ``"non_finite"`` (NaN/inf) and ``"unknown_name"``: the call is refused with an error;
@@ -187,6 +191,8 @@ class SimulatedNao:
         self._stiffness_trajectories: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ref_target = np.full(n, np.nan)  # last received target, for the velocity check
         self._ref_time = np.full(n, np.nan)
+        # Seconds of velocity_tolerance left to spend per joint (see the module docstring).
+        self._ref_slack = np.full(n, self.velocity_tolerance)
         self._awake = False
         self._fallen = False
         self.faults = FaultState()
@@ -440,8 +446,11 @@ class SimulatedNao:
 
     # ------------------------------------------------------------------ command checks
 
-    def _checked_targets(self, idx: list[int], values: np.ndarray) -> tuple[list[int], np.ndarray]:
-        """Hip coupling, position and coupled-table checks; returns clamped targets."""
+    def _checked_targets(
+        self, idx: list[int], values: np.ndarray, coupled: bool = True
+    ) -> tuple[list[int], np.ndarray]:
+        """Hip coupling, position and (with ``coupled``) coupled-table checks; returns
+        clamped targets."""
         names = self._names
         by_joint = dict(zip(idx, values.tolist(), strict=True))  # a repeated name: last wins
         if self._slave in by_joint:
@@ -475,7 +484,7 @@ class SimulatedNao:
                 )
             targets = np.clip(targets, lo, hi)
         position = {i: k for k, i in enumerate(out_idx)}
-        for ind, dep, table in self._coupled:
+        for ind, dep, table in self._coupled if coupled else ():
             k_ind, k_dep = position.get(ind), position.get(dep)
             if k_ind is None and k_dep is None:
                 continue
@@ -502,8 +511,9 @@ class SimulatedNao:
 
     def _check_velocity(self, idx: list[int], targets: np.ndarray, arrival: float) -> None:
         ref = self._ref_target[idx]
-        elapsed = arrival - self._ref_time[idx]
-        allowed = self._vmax[idx] * (elapsed + self.velocity_tolerance)
+        elapsed = np.maximum(arrival - self._ref_time[idx], 0.0)
+        slack = self._ref_slack[idx]
+        allowed = self._vmax[idx] * (elapsed + slack)
         too_fast = np.abs(targets - ref) > allowed + 1e-12  # NaN (no reference yet): False
         for k in np.flatnonzero(too_fast):
             self._violation(
@@ -513,18 +523,25 @@ class SimulatedNao:
                 ref[k] - allowed[k],
                 ref[k] + allowed[k],
                 f"step {targets[k] - ref[k]:+.6g} rad in {elapsed[k]:.6g} s exceeds"
-                f" {self._vmax[idx[k]]:.6g} rad/s (tolerance {self.velocity_tolerance} s)",
+                f" {self._vmax[idx[k]]:.6g} rad/s (slack left {slack[k]:.4f} s of"
+                f" {self.velocity_tolerance} s)",
             )
+        spent = np.abs(targets - ref) / self._vmax[idx] - elapsed  # NaN without a reference
+        left = np.clip(slack - np.nan_to_num(spent, nan=-np.inf), 0.0, self.velocity_tolerance)
+        self._ref_slack[idx] = left
         self._ref_target[idx] = targets
         self._ref_time[idx] = arrival
         self._ref_target[self._slave] = self._ref_target[self._master]
         self._ref_time[self._slave] = self._ref_time[self._master]
+        self._ref_slack[self._slave] = self._ref_slack[self._master]
 
     def _forget_reference(self, idx: list[int]) -> None:
         self._ref_target[idx] = np.nan
         self._ref_time[idx] = np.nan
+        self._ref_slack[idx] = self.velocity_tolerance
         self._ref_target[self._slave] = self._ref_target[self._master]
         self._ref_time[self._slave] = self._ref_time[self._master]
+        self._ref_slack[self._slave] = self._ref_slack[self._master]
 
     # ------------------------------------------------------------------ motion
 
@@ -636,8 +653,8 @@ class SimulatedNao:
             for i, (angles, times) in zip(idx, keyframes, strict=True):
                 absolute = angles if isAbsolute else start[i] + angles
                 clamped = []
-                for v in absolute:
-                    checked_idx, checked = self._checked_targets([i], np.array([v]))
+                for v in absolute:  # the coupled tables are checked along the paths below
+                    checked_idx, checked = self._checked_targets([i], np.array([v]), False)
                     ci, cv = checked_idx[0], checked[0]
                     clamped.append(cv)
                     i_eff = ci
@@ -655,6 +672,7 @@ class SimulatedNao:
                     )
                 plans[i_eff] = (arrival + when, path)
                 end_time = max(end_time, arrival + times[-1])
+            self._check_coupled_paths(plans, start, arrival)
             self._forget_reference(list(plans))
             for i, plan in plans.items():
                 self._trajectories[i] = plan
@@ -663,6 +681,50 @@ class SimulatedNao:
         self._wait(
             lambda: not any(i in self._trajectories for i in plans), end_time - arrival + 1.0
         )
+
+    def _check_coupled_paths(
+        self, plans: dict[int, tuple[np.ndarray, np.ndarray]], start: np.ndarray, arrival: float
+    ) -> None:
+        """Coupled tables along ``angleInterpolation`` paths, not just at keyframes.
+
+        Both joints of a pair move linearly between keyframes (a joint without a plan
+        rests at ``start``). The bounds are linear in the independent angle between the
+        table's breakpoints, so checking every keyframe time of either joint and every
+        time the independent crosses a breakpoint is exact. A violation is recorded once
+        per pair and call (the worst point), and the dependent's plan is resampled on
+        that grid and clamped into the table, as the robot's own limits would hold it.
+        """
+        names = self._names
+        for ind, dep, bounds in self._coupled:
+            if ind not in plans and dep not in plans:
+                continue
+            xt, xa = plans.get(ind, (np.array([arrival]), np.array([start[ind]])))
+            dt_, da = plans.get(dep, (np.array([arrival]), np.array([start[dep]])))
+            grid = set(xt.tolist()) | set(dt_.tolist())
+            for k in range(1, len(xt)):
+                x0, x1 = xa[k - 1], xa[k]
+                for b in bounds.x:
+                    if min(x0, x1) < b < max(x0, x1):
+                        grid.add(xt[k - 1] + (b - x0) / (x1 - x0) * (xt[k] - xt[k - 1]))
+            t = np.array(sorted(grid))
+            x, d = np.interp(t, xt, xa), np.interp(t, dt_, da)
+            lo_hi = np.array([bounds(float(v)) for v in x])
+            lo = np.maximum(lo_hi[:, 0], self._lower[dep])
+            hi = np.minimum(lo_hi[:, 1], self._upper[dep])
+            excess = np.maximum(lo - d, d - hi)
+            k = int(np.argmax(excess))
+            if excess[k] <= 1e-12:
+                continue
+            self._violation(
+                "coupled_position",
+                names[dep],
+                float(d[k]),
+                float(lo[k]),
+                float(hi[k]),
+                f"{t[k] - arrival:.4f} s into angleInterpolation, outside the"
+                f" {names[ind]}->{names[dep]} table at {names[ind]}={x[k]:.6g}",
+            )
+            plans[dep] = (t, np.clip(d, lo, hi))
 
     def _get_angles(self, names, useSensors):
         idx = self._indices("ALMotion.getAngles", names, command=False)

@@ -31,11 +31,15 @@ Locked down:
 Safety net: every joint command is re-checked before NAOqi sees it, against the joint
 table: finite values, position limits (the head yaw->pitch and ankle pitch->roll
 coupled tables included), the shared HipYawPitch motor, and velocity against the last
-command the shim forwarded: ``|target - last| <= max_velocity * (dt + tolerance)`` with
-``dt`` the time between the two commands [s] and ``tolerance`` (default 0.025 s)
-absorbing network jitter, as nao-duet's simulated NAO does (a larger step is clamped to
-``max_velocity * (dt + tolerance / 2)``). ``--policy clamp`` (default) clamps and
-counts; ``--policy refuse`` answers ``SafetyRefused`` and forwards nothing.
+command the shim forwarded: ``|target - last| <= max_velocity * (dt + slack)`` with
+``dt`` the time between the two commands [s] and ``slack`` at most ``tolerance``
+(default 0.025 s), absorbing network jitter, as nao-duet's simulated NAO does (a larger
+step is clamped to ``max_velocity * (dt + slack / 2)``). The slack is a budget per
+joint, not a grant per message: a step spends what it takes beyond ``dt``, slower steps
+earn it back, so no burst of small commands outruns ``max_velocity``. Trajectories
+(``angleInterpolation``) are checked along their paths: a pair of coupled joints that
+would leave its table between keyframes is refused. ``--policy clamp`` (default) clamps
+and counts; ``--policy refuse`` answers ``SafetyRefused`` and forwards nothing.
 
 Watchdog: a client that streams joint commands (at least 3 consecutive ones at most
 ``--stream-max-period`` apart) and then stops for longer than ``--watchdog-timeout``
@@ -422,9 +426,12 @@ class SafetyNet(object):
 
     Policy ``clamp``: non-finite values hold the last command, positions are clamped to
     the limits (coupled tables included; position wins over velocity where both cannot
-    hold); a step larger than ``max_velocity * (dt + tolerance)`` is clamped to
-    ``max_velocity * (dt + tolerance / 2)``; every change is counted per joint and
-    reason. ``dt`` runs between the moments two commands are forwarded [s].
+    hold); a step larger than ``max_velocity * (dt + slack)`` is clamped to
+    ``max_velocity * (dt + slack / 2)``; every change is counted per joint and
+    reason. ``dt`` runs between the moments two commands are forwarded [s]; ``slack``
+    [s] starts at ``tolerance``, loses what each step takes beyond ``dt`` and earns
+    back what a slower one leaves, never above ``tolerance``: over any run of commands
+    a joint travels at most ``max_velocity * (their time span + tolerance)``.
     Policy ``refuse``: any such change refuses the whole command.
     Not thread-safe: the caller serialises commands.
     """
@@ -442,6 +449,7 @@ class SafetyNet(object):
         n = len(table.names)
         self._last = [None] * n
         self._last_time = [None] * n
+        self._slack = [tolerance] * n  # [s] of the velocity tolerance left per joint
         self.clamps = {}  # joint -> reason -> count
         self.refusals = 0
         self.commands = 0
@@ -456,6 +464,7 @@ class SafetyNet(object):
         n = len(self._last)
         self._last = [None] * n
         self._last_time = [None] * n
+        self._slack = [self.tolerance] * n
 
     def set_base(self, values, now):
         """Take measured ``values`` (all joints, table order, rad) as the base.
@@ -465,6 +474,7 @@ class SafetyNet(object):
         """
         self._last = [float(v) for v in values]
         self._last_time = [None] * len(values)
+        self._slack = [self.tolerance] * len(values)
 
     def last_command(self):
         """The last command per joint [rad] (``None`` where unknown), table order."""
@@ -472,10 +482,10 @@ class SafetyNet(object):
 
     def save(self):
         """The last commands, to :meth:`restore` if NAOqi never got the next one."""
-        return list(self._last), list(self._last_time)
+        return list(self._last), list(self._last_time), list(self._slack)
 
     def restore(self, saved):
-        self._last, self._last_time = list(saved[0]), list(saved[1])
+        self._last, self._last_time, self._slack = (list(x) for x in saved)
 
     def stamp_forwarded(self, joints, when):
         """Date the last command of ``joints`` at ``when``, the moment NAOqi took it.
@@ -558,19 +568,20 @@ class SafetyNet(object):
                 v = _clip(v, lo, hi)
             if check_velocity and self._last_time[i] is not None:
                 dt = max(0.0, now - self._last_time[i])
-                step = table.max_velocity[i] * (dt + self.tolerance)
+                left = self._slack[i]
+                step = table.max_velocity[i] * (dt + left)
                 if abs(v - last) > step:
                     self._note(
                         changes,
                         j,
                         "velocity",
                         "step %.6g rad from the last command in %.4f s exceeds %.6g rad"
-                        " (max %.6g rad/s, tolerance %.3f s)"
-                        % (v - last, dt, step, table.max_velocity[i], self.tolerance),
+                        " (max %.6g rad/s, slack left %.4f s of %.3f s)"
+                        % (v - last, dt, step, table.max_velocity[i], left, self.tolerance),
                     )
-                    # Clamped with half the tolerance, leaving the other half for the
+                    # Clamped with half the slack left, keeping the other half for the
                     # jitter between here and the robot.
-                    step = table.max_velocity[i] * (dt + self.tolerance / 2)
+                    step = table.max_velocity[i] * (dt + left / 2)
                     v = _clip(v, last - step, last + step)
             new[j] = v
         if hip_conflict:  # one motor: LHipYawPitch wins, as on NAO
@@ -607,13 +618,22 @@ class SafetyNet(object):
             reach = now
             if not check_velocity and fraction:
                 reach = now + abs(new[j] - self._last[i]) / (fraction * table.max_velocity[i])
+            if check_velocity and self._last_time[i] is not None:
+                # The slack this step took beyond its dt (or earned back, if slower).
+                dt = max(0.0, now - self._last_time[i])
+                spent = abs(new[j] - self._last[i]) / table.max_velocity[i] - dt
+                self._slack[i] = min(self.tolerance, max(0.0, self._slack[i] - spent))
+            else:
+                self._slack[i] = self.tolerance
             self._last[i] = new[j]
             self._last_time[i] = reach
         if new_master is not None:
-            hip_time = self._last_time[index[master if master in new else slave]]
+            hip = index[master if master in new else slave]
+            hip_time, hip_slack = self._last_time[hip], self._slack[hip]
             for i in self._hip:
                 self._last[i] = new_master
                 self._last_time[i] = hip_time
+                self._slack[i] = hip_slack
         return out_joints, [new[j] for j in out_joints]
 
     def check_trajectory(self, joints, angle_lists, time_lists, now):
@@ -699,31 +719,41 @@ class SafetyNet(object):
                     d = _clip(d, lo, hi)
                 safe.append(d)
             lists[c.dependent] = safe
-        # An independent joint moved alone may take a resting dependent out of range.
+        # Keyframes alone are not enough: between them (or with one joint resting) the
+        # pair may cross the coupled range. No keyframe clamp can fix that: refuse.
         for c in table.coupled:
-            if c.independent in lists and c.dependent not in lists:
-                i = index[c.dependent]
-                d = self._last[i]
-                for k, x in enumerate(lists[c.independent]):
-                    lo, hi = c.bounds(x)
-                    if d < max(lo, table.lower[i]) or d > min(hi, table.upper[i]):
-                        raise ShimError(
-                            SAFETY_REFUSED,
-                            "keyframe %d of %s (%.6g rad) puts %s (%.6g rad) outside its"
-                            " coupled range; command %s too"
-                            % (k, c.independent, x, c.dependent, d, c.dependent),
-                        )
+            if c.independent not in lists and c.dependent not in lists:
+                continue
+            i, xi = index[c.dependent], index[c.independent]
+            xt, xa = [0.0], [self._last[xi]]
+            if c.independent in lists:
+                xt, xa = xt + times[c.independent], xa + lists[c.independent]
+            dt_, da = [0.0], [self._last[i]]
+            if c.dependent in lists:
+                dt_, da = dt_ + times[c.dependent], da + lists[c.dependent]
+            hit = coupled_path_violation(c, table.lower[i], table.upper[i], xt, xa, dt_, da)
+            if hit is not None:
+                self.refusals += 1
+                raise ShimError(
+                    SAFETY_REFUSED,
+                    "at %.4f s %s would be %.6g rad, outside its coupled range [%.6g, %.6g]"
+                    " at %s %.6g rad, between keyframes; nothing was sent to NAOqi: add"
+                    " keyframes that keep the pair inside the range"
+                    % ((hit[0], c.dependent, hit[2], hit[3], hit[4], c.independent, hit[1])),
+                )
         self._settle(changes)
         self.commands += 1
         for j in joints:
             i = index[j]
             self._last[i] = lists[j][-1]
             self._last_time[i] = now + times[j][-1]
+            self._slack[i] = self.tolerance  # keyframes are checked exactly, no slack
         if master in lists or slave in lists:
             driver = master if master in lists else slave
             for i in self._hip:
                 self._last[i] = lists[driver][-1]
                 self._last_time[i] = now + times[driver][-1]
+                self._slack[i] = self.tolerance
         return [lists[j] for j in joints], [times[j] for j in joints]
 
     def clip_posture(self, values):
@@ -760,6 +790,44 @@ def _interp(t, ts, vs):
             w = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
             return vs[k - 1] + w * (vs[k] - vs[k - 1])
     return vs[-1]
+
+
+PATH_SUBDIVISIONS = 8
+"""Extra samples per interval of a coupled path check: NAOqi interpolates keyframes
+smoothly, not linearly, so the exact-for-lines grid is refined."""
+
+
+def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da):
+    """The first point where a dependent joint leaves its coupled range along a path.
+
+    Both joints follow their keyframes ``(times [s], angles [rad])`` linearly, holding
+    their end values (``xt, xa`` the independent joint's, ``dt_, da`` the dependent's,
+    each starting at time 0). The range is the table's at the independent's angle,
+    within ``[dep_lower, dep_upper]``. The check is exact for straight segments: it
+    samples every keyframe time of either joint and every time the independent crosses
+    one of the table's breakpoints (between those the bounds and the angle are both
+    linear), and ``PATH_SUBDIVISIONS`` points in between.
+
+    Returns:
+        ``(t, x, d, lo, hi)`` of the first violation, or None.
+    """
+    times = set(xt) | set(dt_)
+    for k in range(1, len(xt)):
+        x0, x1 = xa[k - 1], xa[k]
+        for b in table.breakpoints:
+            if x0 != x1 and min(x0, x1) < b < max(x0, x1):
+                times.add(xt[k - 1] + (b - x0) / (x1 - x0) * (xt[k] - xt[k - 1]))
+    grid = sorted(times)
+    samples = list(grid)
+    for t0, t1 in zip(grid, grid[1:]):
+        samples.extend(t0 + (t1 - t0) * j / PATH_SUBDIVISIONS for j in range(1, PATH_SUBDIVISIONS))
+    for t in sorted(samples):
+        x, d = _interp(t, xt, xa), _interp(t, dt_, da)
+        lo, hi = table.bounds(x)
+        lo, hi = max(lo, dep_lower), min(hi, dep_upper)
+        if d < lo - 1e-9 or d > hi + 1e-9:
+            return t, x, d, lo, hi
+    return None
 
 
 # -------------------------------------------------------------------- NAOqi backends
