@@ -275,6 +275,7 @@ def test_undecodable_bytes_close_only_that_connection(start_shim, garbage):
         ([0, 5, "ALMotion.getAngles", "Body"], "params"),
         ([0, 5, "ALMotion.getAngles"], "request"),
         ([3, 5, "x", []], "request"),
+        ([0, 5, "ALMotion." + "x" * 600, []], "method"),  # past the name length limit
     ],
 )
 def test_an_invalid_request_with_a_msgid_gets_an_error_and_the_connection_goes_on(
@@ -294,6 +295,25 @@ def test_an_invalid_request_with_a_msgid_gets_an_error_and_the_connection_goes_o
         assert read_message(sock) == [1, 6, None, False]
     finally:
         sock.close()
+
+
+@pytest.mark.parametrize(
+    "method, params",
+    [
+        ("ALMotion.angleInterpolation", [[], [], [], True]),
+        ("ALMotion.stiffnessInterpolation", [[], [], []]),
+        ("ALMotion.setAngles", [[], [], 0.5]),
+    ],
+)
+def test_a_command_naming_no_joint_is_an_argument_error(sim, start_shim, method, params):
+    shim = start_shim()
+    with connect(shim) as session:
+        with pytest.raises(RemoteError) as info:
+            session.call(method, *params)
+        assert info.value.type_name == "ArgumentError"
+        assert "no joint named" in info.value.message
+        assert session.call("ALMotion.robotIsWakeUp") is False  # still serving
+    assert forwarded(sim, method) == []
 
 
 @pytest.mark.parametrize(

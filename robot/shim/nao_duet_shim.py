@@ -1293,6 +1293,8 @@ class Gateway(object):
     # --- handlers: joint commands ---------------------------------------------------
     def _joints(self, value):
         joints = self.table.expand(_name_list(value, "joint name"))
+        if not joints:
+            raise ShimError(ARGUMENT_ERROR, "no joint named: give at least one joint or chain")
         if len(set(joints)) != len(joints):
             raise ShimError(ARGUMENT_ERROR, "a joint is named twice: %s" % ", ".join(joints))
         return joints
@@ -1946,7 +1948,10 @@ class RpcServer(object):
         elif not isinstance(params, (list, tuple)):
             reason = "params must be an array, got %s" % type_label(params)
         else:
-            return msgid, native_str(method, "method"), list(params), None
+            try:
+                return msgid, native_str(method, "method"), list(params), None
+            except ShimError as exc:  # too long, or not UTF-8: refused like any bad field
+                reason = exc.message
         if msgid is None:
             LOG.warning("%s: notification ignored: %s", label, reason)
             return None, None, None, ("", "")
