@@ -14,6 +14,15 @@ Frame accounting (:class:`FrameAccountant`, live stream), per message:
   ``max_delay_s``; skipped, since responding to an old posture is worse than holding.
   The delay is the arrival time minus the capture time minus the smallest such
   difference seen in the stream (the sender's clock need not match ours).
+* **invalid**: it decodes but cannot be a frame of this stream: its ``seq`` is further
+  ahead of the newest than :data:`MAX_FRAME_RATE_HZ` allows in the time since (or more
+  than :data:`SEQ_SLACK` behind it), or its capture time is more than
+  :data:`MAX_CLOCK_JUMP_S` ahead of or behind the stream's clock (as mapped onto ours by
+  the stream's earlier frames); skipped without changing the sequence or clock tracking,
+  so one corrupt frame cannot make the good ones after it duplicates or late. The
+  reason is kept. After :data:`RESYNC_AFTER` invalid frames in a row the frames that
+  were kept are the odd ones (e.g. the stream's first frame was the corrupt one):
+  tracking starts over from the current frame, counted in ``resyncs``.
 * **restart**: a new ``stream`` id; sequence tracking starts over.
 * **accepted**: everything else, handed to the pipeline. Lost joints (NaN rows) are passed
   on (the responder handles dropouts) and counted in ``frames_with_lost_joints``.
@@ -25,6 +34,7 @@ frames it missed are skipped and counted as dropped, as a live sensor would lose
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -42,6 +52,16 @@ Sleep = Callable[[float], None]
 
 _MISSING_WINDOW = 1024
 """How many recent missing ``seq`` numbers are remembered (to re-class them as late)."""
+MAX_FRAME_RATE_HZ = 1000.0
+"""No tracker captures faster: bounds how far ``seq`` can advance per second [Hz]."""
+SEQ_SLACK = _MISSING_WINDOW
+"""A ``seq`` may also be this many frames beyond what the rate allows (bursts), or
+this many behind the newest (a duplicate or a late frame) [frames]."""
+MAX_CLOCK_JUMP_S = 10.0
+"""A capture time this far from the stream's clock (ahead or behind) is invalid, not a
+transport delay [s]."""
+RESYNC_AFTER = 30
+"""Invalid frames in a row after which tracking starts over (about 1 s at 30 fps)."""
 
 
 @dataclass(frozen=True)
@@ -67,9 +87,12 @@ class FrameCounts:
     duplicate: int = 0
     late: int = 0
     dropped: int = 0
+    invalid: int = 0
     restarts: int = 0
+    resyncs: int = 0
     frames_with_lost_joints: int = 0
     last_malformed: str = ""
+    last_invalid: str = ""
 
     def as_dict(self) -> dict[str, int | str]:
         """The counts as plain data (for the run report)."""
@@ -93,6 +116,8 @@ class FrameAccountant:
         self._missing: deque[int] = deque(maxlen=_MISSING_WINDOW)
         self._missing_set: set[int] = set()
         self._min_offset = float("inf")
+        self._newest_arrival = 0.0
+        self._invalid_run = 0
 
     def malformed(self, reason: str) -> None:
         """Count a message that did not decode."""
@@ -110,6 +135,39 @@ class FrameAccountant:
             self._missing.append(seq)
             self._missing_set.add(seq)
 
+    def _start_over(self, frame: SkeletonFrame) -> None:
+        self._stream = frame.stream
+        self._newest = frame.seq - 1
+        self._missing.clear()
+        self._missing_set.clear()
+        self._min_offset = float("inf")
+        self._invalid_run = 0
+
+    def _implausible(self, frame: SkeletonFrame, arrival_s: float) -> str | None:
+        """Why ``frame`` cannot belong to the tracked stream, or ``None`` if it can."""
+        ahead = frame.seq - self._newest - 1
+        elapsed = max(arrival_s - self._newest_arrival, 0.0)
+        if ahead > SEQ_SLACK + MAX_FRAME_RATE_HZ * elapsed:
+            return (
+                f"seq: {frame.seq} is {ahead} frames ahead of the newest ({self._newest})"
+                f" after {elapsed:.3f} s; at most {MAX_FRAME_RATE_HZ:.0f} frames/s expected"
+            )
+        if ahead < -1 - SEQ_SLACK:
+            return (
+                f"seq: {frame.seq} is {-ahead - 1} frames behind the newest ({self._newest});"
+                f" a duplicate or late frame is at most {SEQ_SLACK} behind"
+            )
+        if ahead < 0 or not math.isfinite(self._min_offset):
+            return None  # a duplicate or late frame, or no clock reference yet
+        jump = (arrival_s - frame.timestamp) - self._min_offset
+        if abs(jump) > MAX_CLOCK_JUMP_S:
+            side = "ahead of" if jump < 0 else "behind"
+            return (
+                f"t: {frame.timestamp:.6g} s is {abs(jump):.6g} s {side} the stream's clock;"
+                f" at most {MAX_CLOCK_JUMP_S} s expected"
+            )
+        return None
+
     def admit(self, frame: SkeletonFrame, arrival_s: float) -> bool:
         """Count ``frame`` (arrived at ``arrival_s`` [s]) and say whether to use it."""
         c = self.counts
@@ -117,11 +175,18 @@ class FrameAccountant:
         if frame.stream != self._stream:
             if self._stream is not None:
                 c.restarts += 1
-            self._stream = frame.stream
-            self._newest = frame.seq - 1
-            self._missing.clear()
-            self._missing_set.clear()
-            self._min_offset = float("inf")
+            self._start_over(frame)
+        reason = self._implausible(frame, arrival_s)
+        if reason is not None:
+            self._invalid_run += 1
+            if self._invalid_run < RESYNC_AFTER:
+                c.invalid += 1
+                c.last_invalid = reason[:200]
+                return False
+            # The frames kept so far are the odd ones out: trust the current run instead.
+            c.resyncs += 1
+            self._start_over(frame)
+        self._invalid_run = 0
         seq = frame.seq
         if seq <= self._newest:
             if seq in self._missing_set:
@@ -136,6 +201,7 @@ class FrameAccountant:
             c.dropped += gap
             self._note_missing(self._newest + 1, seq - 1)
         self._newest = seq
+        self._newest_arrival = arrival_s
         offset = arrival_s - frame.timestamp
         self._min_offset = min(self._min_offset, offset)
         if offset - self._min_offset > self.max_delay_s:

@@ -319,20 +319,35 @@ class Streamer:
         """Give the latest target [rad]; thread-safe; joints not named keep their target.
 
         Args:
-            angles: ``{name: angle}``, or values for ``names``, or all 26 in
-                ``JOINT_NAMES`` order. NaN/inf are passed to the safety chain (held, counted).
+            angles: ``{name: angle}``, or a 1-D sequence of values for ``names``, or all
+                26 in ``JOINT_NAMES`` order. NaN/inf are passed to the safety chain
+                (held, counted).
             names: joint or chain names for ``angles`` (NAOqi expansion).
-            t: when the target was produced [s, streamer clock] (default: now).
+            t: when the target was produced [s, streamer clock]: finite and not later
+                than the clock's now (default: now). It decides when the target goes
+                stale, so a later one would keep the streamer in ``run`` after the
+                producer stops.
 
         Raises:
             UnknownJointError: a name that is not a NAO joint or chain.
-            StreamerError: values that do not match the names.
+            StreamerError: values that do not match the names (or are not 1-D), or a
+                non-finite or future ``t``.
         """
         if isinstance(angles, Mapping):
             index = [self.table.index(n) for n in angles]
             values = np.array(list(angles.values()), dtype=float)
+            if values.shape != (len(index),):
+                raise StreamerError(
+                    f"a target mapping needs one number per joint name, got values of"
+                    f" shape {values.shape} for {len(index)} names"
+                )
         else:
-            values = np.asarray(angles, dtype=float).reshape(-1)
+            values = np.asarray(angles, dtype=float)
+            if values.ndim != 1:
+                # Flattening would silently reinterpret e.g. a (2, 13) array as 26 joints.
+                raise StreamerError(
+                    f"a target must be a 1-D sequence of joint angles, got shape {values.shape}"
+                )
             if names is None:
                 if values.shape != (len(self.names),):
                     raise StreamerError(
@@ -344,7 +359,18 @@ class Streamer:
                 index = [self.table.index(n) for n in self.table.expand(names)]
                 if len(index) != values.shape[0]:
                     raise StreamerError(f"{len(index)} names but {values.shape[0]} values")
-        now = self._clock() if t is None else float(t)
+        now = self._clock()
+        if t is not None:
+            t = float(t)
+            if not math.isfinite(t):
+                raise StreamerError(f"target time t must be finite [s], got {t}")
+            # Producers read this same clock, so no tolerance: a later t is a bug.
+            if t > now:
+                raise StreamerError(
+                    f"target time t = {t:.6f} s is {t - now:.6g} s later than the streamer"
+                    f" clock's now ({now:.6f} s); pass a time already reached on that clock"
+                )
+            now = t
         with self._lock:
             self._target[index] = values
             self._target_time = now
