@@ -160,7 +160,7 @@ class RunReport:
             lines.append(
                 f"  human frames: {f['accepted']} used of {f['received']} received (late"
                 f" {f['late']}, dropped {f['dropped']}, duplicate {f['duplicate']},"
-                f" malformed {f['malformed']})"
+                f" malformed {f['malformed']}, invalid {f['invalid']})"
             )
         response = self.replay.get("response_vs_recorded_defender") or {}
         if response.get("measured"):
@@ -207,7 +207,7 @@ class RunReport:
         return lines
 
 
-_FRAME_KEYS = ("accepted", "received", "late", "dropped", "duplicate", "malformed")
+_FRAME_KEYS = ("accepted", "received", "late", "dropped", "duplicate", "malformed", "invalid")
 
 
 def _num(value: Any) -> float:
