@@ -207,6 +207,26 @@ def test_a_burst_of_small_steps_never_outruns_max_velocity(gap):
     assert v == last - 0.99 * vmax * (0.01 + TOL)
 
 
+def test_a_long_step_is_shortened_where_its_path_would_cross_a_coupled_band():
+    # Pitch resting at 0.3 rad, yaw 0 -> 2.0 in one command: both ends are in range, but
+    # at yaw 1.53 rad the pitch may reach only 0.2, so the yaw stops before the band.
+    head = NAO_V6.coupled[0]
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index["HeadPitch"]] = 0.3
+    net.set_base(base, 0.0)
+    net.check_targets(["HeadYaw", "HeadPitch"], [0.0, 0.3], 0.0)
+    _, (yaw,) = net.check_targets(["HeadYaw"], [2.0], 1.0)
+    assert 1.0 < yaw < 2.0
+    ys = np.linspace(0.0, yaw, 2001)
+    assert np.all(0.3 <= head.bounds(ys)[1] + 1e-9)  # the whole way is in range
+    assert float(head.bounds(yaw + 0.01)[1]) < 0.3  # and no further would be
+    assert net.clamps["HeadPitch"]["coupled"] == 1
+    # A short step of a stream is not touched.
+    _, (w,) = net.check_targets(["HeadYaw"], [yaw - 0.05], 1.012)
+    assert w == yaw - 0.05
+
+
 def test_speed_fractions_above_one_are_clamped_and_at_or_below_zero_refused():
     net = shim.SafetyNet(TABLE, "clamp")
     assert net.check_fraction(1.5, "fractionMaxSpeed") == 1.0

@@ -13,6 +13,7 @@ import threading
 import time
 
 import msgpack
+import numpy as np
 import pytest
 
 from robot.exceptions import ConnectionLostError, RemoteError, RobotConnectionError
@@ -440,12 +441,34 @@ def test_the_coupled_head_table_limits_pitch_at_the_commanded_yaw(sim, start_shi
     with connect(shim) as session:
         motion = session.service("ALMotion")
         motion.wakeUp()
-        motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, 0.5], 0.1)  # no velocity reference
-        motion.setAngles("HeadYaw", 2.0, 0.1)
-    sent = forwarded(sim, "ALMotion.setAngles")[0]
+        motion.setAngles("HeadPitch", -0.3, 0.1)  # low enough for every yaw
+        time.sleep(0.2)
+        motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, 0.5], 0.1)
+    sent = forwarded(sim, "ALMotion.setAngles")[-1]
     lo, hi = NAO_V6.coupled[0].bounds(2.0)
     assert sent[1][0] == 2.0
     assert sent[1][1] == pytest.approx(float(hi))
+    assert violations(sim) == []
+
+
+def test_a_step_whose_path_crosses_the_narrow_head_band_stops_before_it(sim, start_shim):
+    # From (0, 0.5) straight to (2.0, 0.33): both ends are in range, the line is not
+    # (at yaw 1.53 the pitch may reach only 0.2), so the step is cut where it would leave.
+    shim = start_shim()
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.setAngles(["HeadYaw", "HeadPitch"], [0.0, 0.5], 0.1)
+        time.sleep(0.5)
+        motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, 0.5], 0.1)
+        clamps = session.call("Shim.getStatus")["clamps"]
+    (y0, p0), (y1, p1) = (v for _, v, _ in forwarded(sim, "ALMotion.setAngles")[-2:])
+    assert y1 < 1.6
+    line = np.linspace(0.0, 1.0, 2001)
+    lo, hi = NAO_V6.coupled[0].bounds(y0 + line * (y1 - y0))
+    pitch = p0 + line * (p1 - p0)
+    assert np.all((lo - 1e-12 <= pitch) & (pitch <= hi + 1e-12))
+    assert clamps["HeadPitch"]["coupled"] >= 1
     assert violations(sim) == []
 
 

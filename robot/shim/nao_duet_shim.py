@@ -611,6 +611,7 @@ class SafetyNet(object):
                 if c.dependent not in new:
                     out_joints.append(c.dependent)
                 new[c.dependent] = _clip(d, lo, hi)
+        self._keep_coupled_paths(new, changes)
         self._settle(changes)
         self.commands += 1
         for j in out_joints:
@@ -635,6 +636,66 @@ class SafetyNet(object):
                 self._last_time[i] = hip_time
                 self._slack[i] = hip_slack
         return out_joints, [new[j] for j in out_joints]
+
+    def _keep_coupled_paths(self, new, changes):
+        """Shorten a step whose straight path from the last command leaves a coupled range.
+
+        Both ends are in range by now, but a long step (a direct ``setAngles`` after a
+        pause) can cross a narrow band of the table: yaw 0 -> 2.0 rad with the pitch
+        resting at 0.3 passes 1.53 rad, where the pitch may reach only 0.2. The step of
+        the pair (the independent joint and the dependent one) is scaled back along its
+        line to the longest part that stays in range; the small steps of a stream,
+        which keep a margin inside the tables, are left as they are.
+        """
+        table, index = self.table, self.table.index
+        for c in table.coupled:
+            if c.independent not in new and c.dependent not in new:
+                continue
+            i, xi = index[c.dependent], index[c.independent]
+            x0, d0 = self._last[xi], self._last[i]
+            if x0 is None or d0 is None:
+                continue  # no base: nothing to draw a path from
+            x1, d1 = new.get(c.independent, x0), new.get(c.dependent, d0)
+            lo_d, hi_d = table.lower[i], table.upper[i]
+            if _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, 0.0) is not None:
+                continue  # starting outside (a measured base): the way back is the target
+            hit = _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, 1.0)
+            if hit is None:
+                continue
+            good, bad = 0.0, 1.0
+            for _ in range(30):  # bisection: the share of the step that stays in range
+                mid = (good + bad) / 2
+                # 1e-9 rad of room, so that the shortened step is inside, not on, the edge.
+                if _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, mid, -1e-9) is None:
+                    good = mid
+                else:
+                    bad = mid
+            self._note(
+                changes,
+                c.dependent,
+                "coupled",
+                "the path from (%s %.6g, %s %.6g) to (%.6g, %.6g) rad leaves the coupled"
+                " range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the step kept"
+                % (
+                    c.independent,
+                    x0,
+                    c.dependent,
+                    d0,
+                    x1,
+                    d1,
+                    c.independent,
+                    hit[1],
+                    c.dependent,
+                    hit[2],
+                    hit[3],
+                    hit[4],
+                    100 * good,
+                ),
+            )
+            if c.independent in new:
+                new[c.independent] = x0 + good * (x1 - x0)
+            if c.dependent in new:
+                new[c.dependent] = d0 + good * (d1 - d0)
 
     def check_trajectory(self, joints, angle_lists, time_lists, now):
         """Safe keyframes for ``angleInterpolation`` (absolute angles [rad], times [s]).
@@ -797,7 +858,7 @@ PATH_SUBDIVISIONS = 8
 smoothly, not linearly, so the exact-for-lines grid is refined."""
 
 
-def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da):
+def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da, slack=1e-9):
     """The first point where a dependent joint leaves its coupled range along a path.
 
     Both joints follow their keyframes ``(times [s], angles [rad])`` linearly, holding
@@ -806,7 +867,8 @@ def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da):
     within ``[dep_lower, dep_upper]``. The check is exact for straight segments: it
     samples every keyframe time of either joint and every time the independent crosses
     one of the table's breakpoints (between those the bounds and the angle are both
-    linear), and ``PATH_SUBDIVISIONS`` points in between.
+    linear), and ``PATH_SUBDIVISIONS`` points in between. ``slack`` [rad] is how far
+    outside still counts as inside (rounding); a negative one asks for that much room.
 
     Returns:
         ``(t, x, d, lo, hi)`` of the first violation, or None.
@@ -825,9 +887,18 @@ def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da):
         x, d = _interp(t, xt, xa), _interp(t, dt_, da)
         lo, hi = table.bounds(x)
         lo, hi = max(lo, dep_lower), min(hi, dep_upper)
-        if d < lo - 1e-9 or d > hi + 1e-9:
+        if d < lo - slack or d > hi + slack:
             return t, x, d, lo, hi
     return None
+
+
+def _segment_violation(table, dep_lower, dep_upper, x0, d0, x1, d1, scale, slack=1e-9):
+    """:func:`coupled_path_violation` along the first ``scale`` of the line
+    ``(x0, d0) -> (x1, d1)`` [rad]."""
+    xe, de = x0 + scale * (x1 - x0), d0 + scale * (d1 - d0)
+    return coupled_path_violation(
+        table, dep_lower, dep_upper, [0.0, 1.0], [x0, xe], [0.0, 1.0], [d0, de], slack
+    )
 
 
 # -------------------------------------------------------------------- NAOqi backends
