@@ -203,6 +203,25 @@ def test_angle_interpolation_keeps_coupled_pairs_in_range_along_the_path(awake, 
     assert "angleInterpolation" in v["detail"]
 
 
+def test_joints_leaving_a_coupled_table_between_commands_are_recorded_once(awake, clock):
+    # Both ends in range, the way between not: pitch resting at 0.3 while yaw sweeps
+    # 0 -> 2.0 crosses the band at 1.53 rad where the pitch may reach only 0.2.
+    awake.call("ALMotion.setAngles", [["HeadYaw", "HeadPitch"], [0.0, 0.3], 1.0])
+    advance(awake, clock, 1.0)
+    awake.call("MockRobot.reset", [])
+    awake.call("ALMotion.setAngles", ["HeadYaw", 2.0, 0.5])
+    assert kinds(awake) == []  # the command itself is in range
+    advance(awake, clock, 2.0)
+    [v] = awake.call("MockRobot.getViolations", [])
+    assert (v["kind"], v["joint"]) == ("coupled_motion", "HeadPitch")
+    assert v["value"] == pytest.approx(0.3)
+    assert v["upper"] < 0.3
+    # Back and forth again: a second excursion is a second record.
+    awake.call("ALMotion.setAngles", ["HeadYaw", 0.0, 0.5])
+    advance(awake, clock, 2.0)
+    assert [k for k, _ in kinds(awake)] == ["coupled_motion"] * 2
+
+
 def test_velocity_tolerance_is_a_parameter(clock):
     strict = SimulatedNao(clock=clock, velocity_tolerance=0.0)
     strict.call("ALMotion.setAngles", ["HeadYaw", 0.0, 1.0])

@@ -33,6 +33,9 @@ with the joint, value and bound. Violation kinds:
 - ``"position"``: target outside the joint's range (clamped);
 - ``"coupled_position"``: outside a coupled table at the commanded (or current target)
   value of the independent joint (clamped);
+- ``"coupled_motion"``: the simulated joints of a coupled pair left their table between
+  commands (each joint moves toward its own target at its own speed), recorded once per
+  excursion;
 - ``"hip_conflict"``: LHipYawPitch and RHipYawPitch commanded to different values (L wins);
 - ``"velocity"``: for ``setAngles``/``changeAngles``, |Δtarget| > max_velocity ×
   (Δt_arrival + slack) between consecutive received targets of a joint (Δt_arrival
@@ -97,6 +100,12 @@ _COMMAND_METHODS = frozenset(
         "ALRobotPosture.goToPosture",
     }
 )
+
+
+COUPLED_MOTION_SLACK = 1e-3
+"""How far [rad] the simulated joints may stray outside a coupled table between two
+commands before a ``coupled_motion`` violation is recorded: a joint pair moving along
+the table's edge toward two in-range targets cuts its corners by less than this."""
 
 
 def naoqi_error(method: str, detail: str) -> RemoteError:
@@ -191,6 +200,7 @@ class SimulatedNao:
         self._stiffness_trajectories: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ref_target = np.full(n, np.nan)  # last received target, for the velocity check
         self._ref_time = np.full(n, np.nan)
+        self._coupled_out = [False] * len(self._coupled)  # pair outside its table now
         # Seconds of velocity_tolerance left to spend per joint (see the module docstring).
         self._ref_slack = np.full(n, self.velocity_tolerance)
         self._awake = False
@@ -260,6 +270,8 @@ class SimulatedNao:
     def stop(self) -> None:
         """Stop the tick thread and close the record file."""
         self._stop.set()
+        with self._lock:  # wake blocked calls: a stopped robot ends them
+            self._moved.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
@@ -311,7 +323,35 @@ class SimulatedNao:
             self._sensed[stiff] += moved[stiff]
             for arr in (self._command, self._sensed, self._stiffness, self._target):
                 arr[self._slave] = arr[self._master]
+            self._watch_coupled_motion()
             self._moved.notify_all()
+
+    def _watch_coupled_motion(self) -> None:
+        """Record the moment the simulated joints of a coupled pair leave their table.
+
+        The commands are checked as they arrive; this checks where the joints actually
+        go between them (each moves toward its own target at its own speed), once per
+        excursion: a ``coupled_motion`` violation when a pair leaves, none while it
+        stays out, a new one the next time it leaves.
+        """
+        sensed = self._sensed
+        for k, (ind, dep, bounds) in enumerate(self._coupled):
+            lo, hi = bounds(float(sensed[ind]))
+            lo, hi = max(lo, self._lower[dep]), min(hi, self._upper[dep])
+            d = float(sensed[dep])
+            outside = d < lo - COUPLED_MOTION_SLACK or d > hi + COUPLED_MOTION_SLACK
+            if outside and not self._coupled_out[k]:
+                names = self._names
+                self._violation(
+                    "coupled_motion",
+                    names[dep],
+                    d,
+                    lo,
+                    hi,
+                    f"the simulated {names[dep]} is outside the {names[ind]}->{names[dep]}"
+                    f" table at {names[ind]}={sensed[ind]:.6g} (between commands)",
+                )
+            self._coupled_out[k] = outside
 
     # ------------------------------------------------------------------ dispatch
 
@@ -554,12 +594,15 @@ class SimulatedNao:
         self._speed[self._slave] = self._speed[self._master]
 
     def _wait(self, done: Callable[[], bool], limit: float) -> bool:
-        """Block until ``done()`` (checked after each tick) or ``limit`` [s] passes."""
+        """Block until ``done()`` (checked after each tick), ``limit`` [s] passes or the
+        simulator stops (False unless done)."""
         if self._thread is None or threading.current_thread() is self._thread:
             return done()
         deadline = time.monotonic() + limit
         with self._lock:
             while not done():
+                if self._stop.is_set():
+                    return False
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
