@@ -3,7 +3,11 @@
 One thread per client connection reads with one buffered Unpacker and answers in order;
 calls the handler marks as blocking (NAOqi's ``angleInterpolation``, ``goToPosture`` …)
 run on worker threads, so a connection keeps being served while they run and their
-responses come back matched by msgid.
+responses come back matched by msgid. One connection may have at most
+``max_blocking_calls`` of them in flight (fewer than the workers, so one client cannot
+starve the others); the excess is refused with a ``["RuntimeError", …]`` answer, as the
+on-robot shim does. :meth:`RpcServer.stop` waits a bounded time for blocking calls still
+running and then abandons them (their clients see the connection closed).
 
 Bad input never stops the server:
 
@@ -21,10 +25,12 @@ message]``; any other exception answers ``["InternalError", …]`` and is logged
 from __future__ import annotations
 
 import logging
+import queue
 import select
 import socket
 import threading
-from concurrent.futures import ThreadPoolExecutor
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -36,6 +42,7 @@ from robot.wire import (
     DEFAULT_MAX_MESSAGE_SIZE,
     ERROR_INTERNAL,
     ERROR_INVALID_REQUEST,
+    ERROR_RUNTIME,
     RESPONSE,
     InvalidMessage,
     MessageReader,
@@ -93,6 +100,76 @@ class _Connection:
         default_factory=lambda: msgpack.Packer(use_bin_type=True, autoreset=True)
     )
     closed: bool = False
+    blocking_calls: int = 0  # queued or running on a worker; guarded by RpcServer._lock
+
+
+class _WorkerPool:
+    """Up to ``size`` daemon threads running submitted jobs in order.
+
+    Not a ``ThreadPoolExecutor``: interpreter exit joins its threads, so one handler
+    blocked in a long motion would keep a stopped server's process alive.
+    """
+
+    def __init__(self, size: int, name: str) -> None:
+        self._size = size
+        self._name = name
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._idle = threading.Semaphore(0)  # one count per thread waiting for a job
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, fn: Callable[..., object], *args: object) -> None:
+        """Run ``fn(*args)`` on a worker.
+
+        Raises:
+            RuntimeError: the pool is shut down.
+        """
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("worker pool is shut down")
+            self._jobs.put((fn, args))
+            if self._idle.acquire(blocking=False):
+                return  # an idle worker takes it
+            if len(self._threads) < self._size:
+                thread = threading.Thread(
+                    target=self._work, name=f"{self._name}-{len(self._threads)}", daemon=True
+                )
+                self._threads.append(thread)
+                thread.start()
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            fn, args = job
+            try:
+                fn(*args)
+            except Exception:  # a failing job must not take the worker down
+                log.exception("worker job %s failed", fn)
+            self._idle.release()
+
+    def shutdown(self, timeout: float) -> int:
+        """Drop queued jobs, stop the workers, wait up to ``timeout`` [s] for running ones.
+
+        Returns:
+            how many workers were still running a job after ``timeout`` (left behind).
+        """
+        with self._lock:
+            self._closed = True
+            threads = list(self._threads)
+        while True:
+            try:
+                self._jobs.get_nowait()
+            except queue.Empty:
+                break
+        for _ in threads:
+            self._jobs.put(None)
+        deadline = time.monotonic() + timeout
+        for t in threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        return sum(t.is_alive() for t in threads)
 
 
 class RpcServer:
@@ -107,7 +184,9 @@ class RpcServer:
         message_timeout: close a connection whose message stays incomplete this long [s].
         send_timeout: close a connection that does not read its responses this long [s].
         max_connections: connections beyond this are closed at once.
-        workers: worker threads for blocking calls.
+        workers: worker threads for blocking calls, shared by all connections.
+        max_blocking_calls: blocking calls one connection may have queued or running;
+            more are refused. Must be below ``workers`` so others are still served.
     """
 
     def __init__(
@@ -122,6 +201,7 @@ class RpcServer:
         send_timeout: float = 10.0,
         max_connections: int = 64,
         workers: int = 16,
+        max_blocking_calls: int = 8,
     ) -> None:
         for name, value in (
             ("idle_timeout", idle_timeout),
@@ -130,16 +210,22 @@ class RpcServer:
         ):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0 s, got {value}")
+        if not 1 <= max_blocking_calls < workers:
+            raise ValueError(
+                f"max_blocking_calls must be in 1..{workers - 1} (below workers={workers},"
+                f" so one connection cannot occupy every worker), got {max_blocking_calls}"
+            )
         self.handler = handler
         self.max_message_size = max_message_size
         self.idle_timeout = idle_timeout
         self.message_timeout = message_timeout
         self.send_timeout = send_timeout
         self.max_connections = max_connections
+        self.max_blocking_calls = max_blocking_calls
         self._listener = socket.create_server((host, port), reuse_port=False)
         self._listener.settimeout(0.2)  # lets the accept loop see stop()
         self.host, self.port = self._listener.getsockname()[:2]
-        self._workers = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rpc-worker")
+        self._workers = _WorkerPool(workers, "rpc-worker")
         self._connections: set[_Connection] = set()
         self._threads: set[threading.Thread] = set()
         self._lock = threading.Lock()
@@ -163,10 +249,21 @@ class RpcServer:
         """Accept connections on this thread until :meth:`stop`."""
         self._accept_loop()
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop accepting, close every connection, wait up to ``timeout`` [s] for threads."""
+    def stop(self, timeout: float = 5.0, *, worker_timeout: float = 0.5) -> None:
+        """Stop accepting, close every connection, and wait for the server's threads.
+
+        Connection threads get up to ``timeout`` [s] each. Blocking calls still running
+        get ``worker_timeout`` [s] in all (enough for one that is only computing, e.g.
+        writing its record, to finish), then are left behind on daemon threads: a motion
+        of an hour must not hold shutdown, and their clients already see the connection
+        closed.
+        """
         self._stopping.set()
         self.drop_connections()
+        try:
+            self._listener.shutdown(socket.SHUT_RDWR)  # wakes accept() now, not at its timeout
+        except OSError:
+            pass
         if (
             self._accept_thread is not None
             and self._accept_thread is not threading.current_thread()
@@ -177,7 +274,13 @@ class RpcServer:
             threads = list(self._threads)
         for t in threads:
             t.join(timeout)
-        self._workers.shutdown(wait=False, cancel_futures=True)
+        left = self._workers.shutdown(worker_timeout)
+        if left:
+            log.warning(
+                "%d blocking calls still running %g s after stop; not waited for",
+                left,
+                worker_timeout,
+            )
 
     def drop_connections(self) -> int:
         """Close every client connection now (fault injection, shutdown).
@@ -285,12 +388,40 @@ class RpcServer:
             self._report(conn.peer, "a response sent to the server; ignored")
             return True
         if self.handler.is_blocking(message.method):
-            try:
-                self._workers.submit(self._execute, conn, message, context)
-            except RuntimeError:  # shutting down
-                return False
-            return True
+            return self._submit_blocking(conn, message, context)
         return self._execute(conn, message, context)
+
+    def _submit_blocking(
+        self, conn: _Connection, message: Request | Notification, context: CallContext
+    ) -> bool:
+        with self._lock:
+            busy = conn.blocking_calls >= self.max_blocking_calls
+            if not busy:
+                conn.blocking_calls += 1
+        if busy:
+            reason = (
+                f"{message.method}: refused, already {self.max_blocking_calls} blocking calls"
+                f" in flight on this connection (the server's max_blocking_calls);"
+                f" wait for one to finish"
+            )
+            self._report(conn.peer, reason)
+            if isinstance(message, Notification):
+                return True
+            return self._respond(conn, message.msgid, [ERROR_RUNTIME, reason], None)
+        try:
+            self._workers.submit(self._execute_blocking, conn, message, context)
+        except RuntimeError:  # shutting down
+            return False
+        return True
+
+    def _execute_blocking(
+        self, conn: _Connection, message: Request | Notification, context: CallContext
+    ) -> None:
+        try:
+            self._execute(conn, message, context)
+        finally:
+            with self._lock:
+                conn.blocking_calls -= 1
 
     def _execute(
         self, conn: _Connection, message: Request | Notification, context: CallContext

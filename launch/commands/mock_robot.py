@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         os.replace(tmp, args.port_file)  # atomic: a reader never sees a partial port
     print(f"mock NAO listening on {mock.url}", flush=True)
     try:
-        while not stop.wait(0.5):
+        while not stop.wait(0.1):  # a short poll: SIGTERM must stop the process promptly
             pass
     finally:
         mock.stop()

@@ -1,0 +1,155 @@
+"""RpcServer's bounds on blocking calls: a per-connection cap, and a stop that does not hang."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from robot.exceptions import ConnectionLostError, RemoteError
+from robot.rpc_client import RpcClient
+from robot.rpc_server import RpcServer
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+REFUSED = (
+    "T.hold: refused, already 8 blocking calls in flight on this connection"
+    " (the server's max_blocking_calls); wait for one to finish"
+)
+
+
+class HoldingHandler:
+    """``T.hold`` blocks until ``release`` is set (at most 30 s); ``T.quick`` returns."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.holding = 0
+        self.lock = threading.Lock()
+        self.bad: list[str] = []
+
+    def is_blocking(self, method: str) -> bool:
+        return method in ("T.hold", "T.quick")
+
+    def handle(self, method, params, context):
+        if method == "T.hold":
+            with self.lock:
+                self.holding += 1
+            self.release.wait(30.0)
+            with self.lock:
+                self.holding -= 1
+            return "held"
+        return "quick"
+
+    def on_bad_input(self, peer, reason):
+        self.bad.append(reason)
+
+
+def wait_until(predicate, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+@pytest.fixture
+def handler():
+    h = HoldingHandler()
+    yield h
+    h.release.set()
+
+
+@pytest.fixture
+def server(handler):
+    srv = RpcServer(handler).start()
+    yield srv
+    handler.release.set()
+    srv.stop()
+
+
+def test_one_connection_cannot_starve_the_others(server, handler):
+    with RpcClient(server.url, timeout=2.0) as greedy, RpcClient(server.url, timeout=2.0) as other:
+        for _ in range(16):  # as many as the server has workers
+            greedy.notify("T.hold", [])
+        assert wait_until(lambda: len(handler.bad) == 8)
+        assert handler.holding == 8
+        assert handler.bad == [REFUSED] * 8
+        assert other.call("T.quick", []) == "quick"  # served, not queued behind the greedy
+
+
+def test_the_excess_request_gets_an_error_naming_the_limit(server, handler):
+    with RpcClient(server.url, timeout=2.0) as client:
+        for _ in range(8):
+            client.notify("T.hold", [])
+        assert wait_until(lambda: handler.holding == 8)
+        with pytest.raises(RemoteError) as info:
+            client.call("T.hold", [])
+        assert (info.value.type_name, info.value.message) == ("RuntimeError", REFUSED)
+        handler.release.set()  # finished calls free their places
+        assert wait_until(lambda: handler.holding == 0)
+        assert client.call("T.quick", []) == "quick"
+
+
+@pytest.mark.parametrize(("workers", "cap"), [(16, 16), (16, 0), (4, 8)])
+def test_the_cap_must_leave_workers_for_other_connections(handler, workers, cap):
+    with pytest.raises(ValueError, match=rf"max_blocking_calls must be in 1\.\.{workers - 1}"):
+        RpcServer(handler, workers=workers, max_blocking_calls=cap)
+
+
+def test_stop_gives_up_on_running_blocking_calls_after_worker_timeout(handler):
+    srv = RpcServer(handler).start()
+    with RpcClient(srv.url, timeout=10.0) as client:
+        outcome: list[Exception] = []
+
+        def call() -> None:
+            try:
+                client.call("T.hold", [])
+            except Exception as exc:  # the test inspects it
+                outcome.append(exc)
+
+        caller = threading.Thread(target=call)
+        caller.start()
+        assert wait_until(lambda: handler.holding == 1)
+        t0 = time.monotonic()
+        srv.stop(worker_timeout=0.3)
+        elapsed = time.monotonic() - t0
+        caller.join(5.0)
+    assert 0.25 <= elapsed < 2.0  # waited worker_timeout, not the 30 s the call holds
+    assert handler.holding == 1  # still blocked, left behind
+    assert len(outcome) == 1 and isinstance(outcome[0], ConnectionLostError)
+
+
+def test_a_blocked_call_does_not_keep_the_process_alive_after_stop():
+    script = """
+import threading
+import time
+from robot.rpc_client import RpcClient
+from robot.rpc_server import RpcServer
+
+class Handler:
+    def is_blocking(self, method): return method == "T.hold"
+    def handle(self, method, params, context):
+        if method == "T.hold":
+            threading.Event().wait(3600)
+    def on_bad_input(self, peer, reason): pass
+
+srv = RpcServer(Handler()).start()
+client = RpcClient(srv.url, timeout=5.0)
+client.notify("T.hold", [])
+time.sleep(0.3)  # the worker is now blocked in the hour-long call
+srv.stop(worker_timeout=0.1)
+print("stopped", flush=True)
+"""
+    t0 = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=30.0
+    )
+    elapsed = time.monotonic() - t0
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "stopped"
+    assert elapsed < 5.0  # interpreter exit did not join the worker blocked for an hour
