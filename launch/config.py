@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from launch.exceptions import ConfigError
 
@@ -307,12 +308,34 @@ def _check_value(key: str, value: Any, f: dataclasses.Field) -> Any:
     return value
 
 
+def _tcp_url_problem(url: str) -> str:
+    """Why ``url`` is not a ``tcp://HOST:PORT`` URL (as the robot client reads it), or ``""``."""
+    if not url.startswith("tcp://"):
+        return "the scheme must be tcp://"
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        return "the port must be a number 1-65535"
+    if not parts.hostname:
+        return "no host"
+    if port is None:
+        return "no port (e.g. tcp://nao.local:9560)"
+    if port == 0:
+        return "the port must be a number 1-65535"
+    if parts.path.strip("/") or parts.query or parts.fragment:
+        return "nothing may follow HOST:PORT"
+    return ""
+
+
 def _check_consistency(config: LaunchConfig) -> None:
     """Rules that span keys."""
-    if config.robot.target == "url" and not config.robot.url.startswith("tcp://"):
-        raise ConfigError(
-            "robot.url", f"robot.target = 'url' needs tcp://HOST:PORT, got {config.robot.url!r}"
-        )
+    if config.robot.target == "url":
+        problem = _tcp_url_problem(config.robot.url)
+        if problem:
+            raise ConfigError(
+                "robot.url", f"expected tcp://HOST:PORT, got {config.robot.url!r}: {problem}"
+            )
     if config.robot.physical and config.robot.target != "url":
         raise ConfigError(
             "robot.target", "a physical NAO (robot.physical = true) needs target = 'url'"
@@ -406,11 +429,21 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return section, key, value
 
 
-def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """A copy of ``raw`` with each ``section.key=VALUE`` override set (checked later)."""
+def apply_overrides(
+    raw: Mapping[str, Any],
+    overrides: Iterable[str],
+    values: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A copy of ``raw`` with each ``section.key=VALUE`` override set, then each
+    ``{"section.key": value}`` of ``values`` as given (checked later)."""
     merged: dict[str, Any] = {k: dict(v) if isinstance(v, Mapping) else v for k, v in raw.items()}
-    for text in overrides:
-        section, key, value = parse_override(text)
+    settings = [parse_override(text) for text in overrides]
+    for dotted, value in (values or {}).items():
+        section, dot, key = dotted.partition(".")
+        if not dot or not section or not key or "." in key:
+            raise ConfigError(dotted, f"a key is section.key, got {dotted!r}")
+        settings.append((section, key, value))
+    for section, key, value in settings:
         table = merged.setdefault(section, {})
         if not isinstance(table, dict):
             raise ConfigError(section, f"expected a table [{section}], got {_type_name(table)}")
@@ -418,13 +451,19 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[st
     return merged
 
 
-def load_config(path: str | Path, overrides: Iterable[str] = ()) -> LaunchConfig:
+def load_config(
+    path: str | Path,
+    overrides: Iterable[str] = (),
+    values: Mapping[str, Any] | None = None,
+) -> LaunchConfig:
     """Read, override and validate a launch config file.
 
     Args:
         path: a TOML file; ``dry_run`` or ``launch/dry_run.toml`` that does not exist
             from the working folder is looked up in :data:`LAUNCH_DIR` (the shipped ones).
         overrides: ``section.key=VALUE`` strings, applied in order.
+        values: ``{"section.key": value}`` set after the overrides as they are, not read
+            as TOML (e.g. paths from the command line, whose backslashes and quotes stay).
 
     Raises:
         ConfigError: the file is missing or not TOML, or any key is bad (named in the message).
@@ -447,6 +486,6 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> LaunchConfig
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("", f"launch config {path} is not valid TOML: {exc}") from None
     try:
-        return build_config(apply_overrides(raw, overrides), source=path)
+        return build_config(apply_overrides(raw, overrides, values), source=path)
     except ConfigError as exc:
         raise ConfigError(exc.key, f"{exc.message} (in {path})") from None

@@ -3,8 +3,10 @@
 :class:`LiveLoop` takes frames from a source (:mod:`launch.sources`), turns each into a
 NAO target with a :class:`Producer` (robot mode: the responder's output is a NAO posture;
 character mode: the responder's skeleton is retargeted per frame), optionally corrupts it
-(safety-limit testing) and hands it to the streamer, timing every stage. It keeps only
-the last :data:`KEEP_FRAMES` frames, so long runs do not grow. :class:`TimedSink` wraps
+(safety-limit testing) and hands it to the streamer, timing every stage. It keeps every
+frame it received (those the model rejected too, marked), ~0.6 kB a frame with its target
+(about 65 MB for an hour at 30 fps), and ends cleanly on Ctrl-C or SIGTERM, saying so in
+its result, so the run can still save what it has. :class:`TimedSink` wraps
 the streamer's sink to time each frame to the command that first carries it, and
 :func:`warm_up` moves the robot to the model's resting posture before the human starts.
 """
@@ -13,7 +15,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -22,10 +23,12 @@ import numpy as np
 
 from ik.exceptions import IkError
 from interaction.exceptions import InteractionError
+from interaction.layouts import HUMAN_JOINTS
 from launch.exceptions import LaunchError
 from launch.report import LatencyRecorder
 from launch.robot_mode import NaoAngleFeatures
 from launch.sources import ReplaySource, ZmqSubscriber
+from robot.joints import JOINT_NAMES
 
 
 class Producer(Protocol):
@@ -121,26 +124,76 @@ class TargetSink(Protocol):
 REJECTED_FRAME_ERRORS = (InteractionError, IkError, LaunchError)
 """Errors that mean "this frame cannot be answered" (counted, skipped), not "stop"."""
 
-KEEP_FRAMES = 3000
-"""The live loop keeps the last this many frames (for the animation and ``human.npz``);
-older ones are counted, not kept, so a long run does not grow in memory."""
+MAX_REASONS = 32
+"""Distinct rejection reasons counted one by one; further ones are counted together."""
+OTHER_REASONS = "(other reasons)"
+
+_BLOCK = 4096
+"""Rows per block of a :class:`FrameColumn` (it grows by blocks, never copying old rows)."""
+
+
+class FrameColumn:
+    """A growing array of equally shaped rows, kept in fixed-size blocks.
+
+    Appending never copies what is kept (no doubling), so an hour of frames costs its
+    size once. ``np.asarray(column)`` gives all rows, shape ``(len, *row_shape)``.
+    """
+
+    def __init__(self, row_shape: tuple[int, ...] = (), dtype: Any = float) -> None:
+        self._shape = tuple(row_shape)
+        self._dtype = np.dtype(dtype)
+        self._blocks: list[np.ndarray] = []
+        self._len = 0
+
+    def append(self, row: Any) -> None:
+        i = self._len % _BLOCK
+        if i == 0:
+            self._blocks.append(np.empty((_BLOCK, *self._shape), dtype=self._dtype))
+        self._blocks[-1][i] = row
+        self._len += 1
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        if not self._blocks:
+            out = np.empty((0, *self._shape), dtype=self._dtype)
+        else:
+            out = np.concatenate(self._blocks)[: self._len]
+        return out if dtype is None else out.astype(dtype)
+
+    def __iter__(self):
+        return iter(np.asarray(self))
+
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` rows (to realign columns cut short by an interrupt)."""
+        self._len = min(self._len, max(0, n))
+        del self._blocks[-(-self._len // _BLOCK) :]
+
+
+def interruption(exc: KeyboardInterrupt) -> str:
+    """What interrupted the run: the signal name the SIGTERM handler gives, else Ctrl-C."""
+    return str(exc.args[0]) if exc.args and exc.args[0] else "SIGINT (Ctrl-C)"
 
 
 @dataclass
 class LiveResult:
-    """What the live loop saw: the last :data:`KEEP_FRAMES` frames and targets, timing.
+    """What the live loop saw: every frame received and every target handed over, timing.
 
     Attributes:
-        frames: frames handled in all.
-        human: (15, 3) human frames [m], the most recent ones.
-        targets: (26,) targets handed to the streamer [rad], one per kept frame.
-        seqs: each kept frame's sequence number (a replay's frame index; gaps = frames the
-            source dropped).
-        handed_over: when each kept target was handed over [s, the loop's clock].
+        frames: frames answered (a target handed to the streamer).
+        human: (15, 3) every human frame received [m], answered or rejected, in order.
+        seqs: each received frame's sequence number (a replay's frame index; gaps =
+            frames the source dropped).
+        answered: per received frame, True if the model answered it, False if rejected.
+        targets: (26,) targets handed to the streamer [rad], one per answered frame.
+        handed_over: when each target was handed over [s, the loop's clock].
         rejected: frames the producer could not answer (e.g. a degenerate skeleton); the
             streamer holds the last target meanwhile.
+        rejected_reasons: why, reason -> count (at most :data:`MAX_REASONS` reasons).
         last_rejected: why the last one was rejected.
         neutral: the model's resting posture the run warmed up to [rad] (if any).
+        interrupted: what ended the loop early (e.g. ``"SIGTERM"``); ``""`` if nothing.
         started, ended: the loop's start and end [s].
     """
 
@@ -148,12 +201,42 @@ class LiveResult:
     rejected: int = 0
     neutral: np.ndarray | None = None
     last_rejected: str = ""
-    human: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
-    targets: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
-    seqs: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
-    handed_over: deque = field(default_factory=lambda: deque(maxlen=KEEP_FRAMES))
+    rejected_reasons: dict[str, int] = field(default_factory=dict)
+    interrupted: str = ""
+    human: FrameColumn = field(default_factory=lambda: FrameColumn((len(HUMAN_JOINTS), 3)))
+    seqs: FrameColumn = field(default_factory=lambda: FrameColumn((), np.int64))
+    answered: FrameColumn = field(default_factory=lambda: FrameColumn((), bool))
+    targets: FrameColumn = field(default_factory=lambda: FrameColumn((len(JOINT_NAMES),)))
+    handed_over: FrameColumn = field(default_factory=FrameColumn)
     started: float = 0.0
     ended: float = 0.0
+
+    @property
+    def answered_seqs(self) -> np.ndarray:
+        """The sequence number of each answered frame (one per target)."""
+        return np.asarray(self.seqs)[np.asarray(self.answered)]
+
+    def count_rejection(self, reason: str) -> None:
+        """Count one frame the model rejected, and why."""
+        self.rejected += 1
+        self.last_rejected = reason
+        key = reason if reason in self.rejected_reasons else OTHER_REASONS
+        if key == OTHER_REASONS and len(self.rejected_reasons) < MAX_REASONS:
+            key = reason
+        self.rejected_reasons[key] = self.rejected_reasons.get(key, 0) + 1
+
+    def realign(self) -> None:
+        """Make the columns agree again after an interrupt landed between two appends.
+
+        :meth:`LiveLoop.handle` appends a frame's target first and its ``answered`` flag
+        last, so a frame cut short is dropped whole and no target lacks its frame.
+        """
+        n = min(len(self.human), len(self.seqs), len(self.answered))
+        for column in (self.human, self.seqs, self.answered):
+            column.truncate(n)
+        self.frames = int(np.asarray(self.answered).sum())
+        for column in (self.targets, self.handed_over):
+            column.truncate(self.frames)
 
 
 class LiveLoop:
@@ -190,13 +273,16 @@ class LiveLoop:
         """One frame: respond, (corrupt), hand the target to the streamer.
 
         A frame the producer rejects (an ``InteractionError``, ``IkError`` or
-        ``LaunchError``: a skeleton it cannot use) is counted and skipped; the loop goes on.
+        ``LaunchError``: a skeleton it cannot use) is counted, kept marked as not answered,
+        and skipped; the loop goes on.
         """
         try:
             angles = self.producer(positions, self.latency)
         except REJECTED_FRAME_ERRORS as exc:
-            result.rejected += 1
-            result.last_rejected = f"{type(exc).__name__}: {exc}"[:200]
+            result.count_rejection(f"{type(exc).__name__}: {exc}"[:200])
+            result.human.append(positions)
+            result.seqs.append(int(seq))
+            result.answered.append(False)
             return
         if self.corrupt is not None:
             t0 = self.clock()
@@ -209,11 +295,13 @@ class LiveLoop:
         self.latency.add("frame_to_target", t1 - arrival_s)
         if self.on_handover is not None:
             self.on_handover(arrival_s)
-        result.frames += 1
-        result.human.append(np.array(positions))
-        result.targets.append(np.array(angles))
-        result.seqs.append(int(seq))
+        # The answered flag goes last: LiveResult.realign relies on this order.
+        result.targets.append(angles)
         result.handed_over.append(t1)
+        result.human.append(positions)
+        result.seqs.append(int(seq))
+        result.answered.append(True)
+        result.frames += 1
 
     def run(
         self,
@@ -223,23 +311,31 @@ class LiveLoop:
         idle_timeout_s: float = 3.0,
         should_stop: Callable[[], bool] = lambda: False,
     ) -> LiveResult:
-        """Until the replay ends, the stream goes idle, ``duration_s`` passes or a stop."""
+        """Until the replay ends, the stream goes idle, ``duration_s`` passes or a stop.
+
+        Ctrl-C or SIGTERM (a ``KeyboardInterrupt``) ends the loop too: the result says so
+        in ``interrupted`` and keeps everything received, so the caller can save it.
+        """
         result = LiveResult(started=self.clock())
         last = result.started
-        while not should_stop():
-            now = self.clock()
-            if duration_s and now - result.started >= duration_s:
-                break
-            timeout = first_timeout_s if not result.frames else idle_timeout_s
-            if now - last >= timeout:
-                break
-            arrival = source.next_frame(min(0.05, timeout))
-            if arrival is None:
-                if isinstance(source, ReplaySource) and source.finished:
+        try:
+            while not should_stop():
+                now = self.clock()
+                if duration_s and now - result.started >= duration_s:
                     break
-                continue
-            last = arrival.arrival_s
-            self.handle(arrival.frame.positions, arrival.arrival_s, result, arrival.frame.seq)
+                timeout = first_timeout_s if not result.frames else idle_timeout_s
+                if now - last >= timeout:
+                    break
+                arrival = source.next_frame(min(0.05, timeout))
+                if arrival is None:
+                    if isinstance(source, ReplaySource) and source.finished:
+                        break
+                    continue
+                last = arrival.arrival_s
+                self.handle(arrival.frame.positions, arrival.arrival_s, result, arrival.frame.seq)
+        except KeyboardInterrupt as exc:
+            result.interrupted = interruption(exc)
+            result.realign()
         result.ended = self.clock()
         return result
 

@@ -25,6 +25,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from launch.live import (
     Producer,
     RobotModeProducer,
     TimedSink,
+    interruption,
     warm_up,
 )
 from launch.report import LatencyRecorder, RunReport
@@ -356,8 +358,12 @@ def stream_live(
     per-joint velocity clamping alone would let the knees lag the hips). Then the human
     input is opened (``open_source``) and streamed.
 
+    Ctrl-C or SIGTERM during the warm-up or the live loop ends streaming as the input's
+    end would; the result's ``interrupted`` says by what, and keeps what was received.
+
     Returns:
-        The live result, the (stopped) streamer and the timed sink.
+        The live result, the (stopped) streamer, the timed sink and the source (``None``
+        if interrupted before it was opened).
 
     Raises:
         PipelineError: the streamer could not start or failed while running.
@@ -385,6 +391,7 @@ def stream_live(
         producer, streamer, latency, corrupt, clock=time.monotonic, on_handover=sink.handed_over
     )
     source = None
+    result = LiveResult()
     try:
         neutral = producer.neutral()
         warm_up(streamer, neutral, config.streamer.warmup_s)
@@ -397,6 +404,8 @@ def stream_live(
             should_stop=lambda: streamer.done,
         )
         result.neutral = neutral
+    except KeyboardInterrupt as exc:  # before the live loop (which handles its own)
+        result.interrupted = interruption(exc)
     finally:
         if source is not None:
             source.close()
@@ -433,11 +442,14 @@ def run_launch(
         The report (``report.passed`` is False when the robot recorded a violation or a
         check failed).
 
+    Ctrl-C or SIGTERM while streaming still writes ``human.npz`` and a ``report.json``
+    that says the run was interrupted and by what; then the ``KeyboardInterrupt`` goes on.
+
     Raises:
-        PipelineError: something could not be set up (data, model, robot).
+        PipelineError: something could not be set up (output folder, data, model, robot).
+        KeyboardInterrupt: the run was interrupted (after saving what it had, if streaming).
     """
-    out = Path(out_dir or config.run.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(out_dir or config.run.out)
     report = RunReport(config=config.to_dict(), mode=config.run.mode)
     log(f"nao-duet run: {config.source or 'defaults'} -> {out}")
     data = prepare_data(config)
@@ -471,34 +483,82 @@ def run_launch(
         finally:
             if estop is not None:
                 estop.close()
-        report.frames = source.counts.as_dict()
+        report.frames = source.counts.as_dict() if source is not None else {}
         report.robot.update(robot_record(link))
     report.frames["superseded_before_sent"] = sink.superseded
     report.frames["rejected_by_model"] = result.rejected
     if result.rejected:
+        report.frames["rejected_reasons"] = dict(result.rejected_reasons)
         report.frames["last_rejected"] = result.last_rejected
     report.latency_ms = latency.summary()
     if corrupt is not None:
         report.safety_test.update(corrupt.summary())
+    if len(result.human):  # first: what the pipeline received, replayable with `publish`
+        np.savez(
+            out / "human.npz",
+            positions=np.asarray(result.human),
+            fps=data.fps,
+            seq=np.asarray(result.seqs),
+            rejected=~np.asarray(result.answered),
+        )
+        report.artefacts["human_input"] = str(out / "human.npz")
+    report.artefacts["telemetry"] = str(telemetry_path)
+    if link.simulated:
+        report.artefacts["robot_record"] = str(out / "robot_record.msgpack")
+    try:
+        _analyse(report, config, data, result, telemetry_path, out)
+    except KeyboardInterrupt as exc:  # the report is still written, saying so
+        result.interrupted = result.interrupted or f"{interruption(exc)} while reporting"
+    if result.interrupted:
+        report.frames["interrupted_by"] = result.interrupted
+        report.failures.append(
+            f"the run was interrupted ({result.interrupted}); this report covers what was"
+            " received until then"
+        )
+    report.artefacts["report"] = str(out / "report.json")
+    report.write(out / "report.json")
+    for line in report.summary_lines():
+        log(line)
+    if result.interrupted:
+        raise KeyboardInterrupt(result.interrupted)
+    return report
+
+
+def _output_folder(path: str | Path) -> Path:
+    """Create the output folder (before training, so a bad one fails fast).
+
+    Raises:
+        PipelineError: it cannot be created or written to.
+    """
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PipelineError(
+            f"run.out {str(out)!r}: cannot create the output folder: {exc.strerror or exc}"
+        ) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise PipelineError(f"run.out {str(out)!r}: the output folder is not writable")
+    return out
+
+
+def _analyse(
+    report: RunReport,
+    config: LaunchConfig,
+    data: PreparedData,
+    result: LiveResult,
+    telemetry_path: Path,
+    out: Path,
+) -> None:
+    """The report's rate, clamps, balance, response error and checks, and the animation."""
     from robot.telemetry import read_telemetry
 
     telemetry = read_telemetry(telemetry_path)
     _fill_from_telemetry(report, telemetry)
     report.replay["response_vs_recorded_defender"] = response_error(config, data, result)
     _check(report, config, result)
-    if result.human:  # what the pipeline actually received, replayable with `publish`
-        np.savez(out / "human.npz", positions=np.array(result.human), fps=data.fps)
-    report.artefacts["telemetry"] = str(telemetry_path)
-    report.artefacts["human_input"] = str(out / "human.npz")
-    if link.simulated:
-        report.artefacts["robot_record"] = str(out / "robot_record.msgpack")
-    if config.report.animation and result.targets:
+    if config.report.animation and len(result.targets):
         report.artefacts["animation"] = str(_animate(result, telemetry, out, config))
-    report.artefacts["report"] = str(out / "report.json")
-    report.write(out / "report.json")
-    for line in report.summary_lines():
-        log(line)
-    return report
 
 
 def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult) -> dict:
@@ -515,7 +575,7 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
     from ik.exceptions import IkError
 
     n = len(data.replay)
-    seqs = np.array(result.seqs, dtype=int)
+    seqs = result.answered_seqs.astype(int)
     if (
         config.human.source != "replay"
         or config.safety_test.enabled
@@ -614,7 +674,7 @@ def _animate(result: LiveResult, telemetry: Any, out: Path, config: LaunchConfig
     idx = np.clip(np.searchsorted(t, np.asarray(result.handed_over)), 0, len(t) - 1)
     nao = nao_skeleton(sent[idx], NaoModel().forward)
     return write_side_by_side_gif(
-        np.array(result.human),
+        np.asarray(result.human)[np.asarray(result.answered)],  # the frames answered
         nao,
         out / "animation.gif",
         fps=config.report.animation_fps,

@@ -22,7 +22,9 @@ key            value
 ``dtype``      only with ``bin`` positions: ``"<f4"`` or ``"<f8"``
 =============  ============================================================================
 
-A joint the tracker lost is sent as NaN (all three coordinates); infinities are malformed.
+A joint the tracker lost is sent as NaN (all three coordinates); infinities, and
+coordinates beyond :data:`MAX_COORDINATE_M` from the origin on any axis (no tracker sees
+that far: a corrupt value), are malformed.
 Unknown keys are ignored (room for tracker extras); every other deviation is a
 :class:`~launch.exceptions.StreamFormatError` naming the key, and the receiver counts the
 message as malformed and keeps listening. Messages are at most :data:`MAX_MESSAGE_BYTES`.
@@ -46,6 +48,9 @@ MAX_MESSAGE_BYTES = 65536
 """Larger messages are rejected before decoding [bytes]."""
 MAX_LAYOUT = 64
 """At most this many joints per message."""
+MAX_COORDINATE_M = 1e3
+"""Plausible range of a coordinate, in metres either side of the origin: far beyond any
+tracker's reach (a few metres to tens), far inside float overflow when squared."""
 _UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
 _DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8")}
 _U32 = 2**32
@@ -170,6 +175,24 @@ def _integer(msg: dict, key: str, upper: int) -> int:
     return value
 
 
+def coordinate_problem(positions: np.ndarray) -> str | None:
+    """Why positions (..., 15, 3) [m] break the format (infinite or implausibly far
+    coordinates, naming the first bad frame and joint), or ``None``. NaN is allowed."""
+    positions = np.asarray(positions, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(positions) | (np.abs(positions) > MAX_COORDINATE_M)
+    if not bad.any():
+        return None
+    *frame, joint, axis = np.argwhere(bad)[0]
+    where = f"frame {frame[0]}, " if frame else ""
+    value = positions[tuple(np.argwhere(bad)[0])]
+    kind = "an infinite" if np.isinf(value) else f"an implausible ({value:.3g} m)"
+    return (
+        f"positions: {where}joint {HUMAN_JOINTS[joint]} has {kind} {'xyz'[axis]} coordinate;"
+        f" the format allows |coordinate| <= {MAX_COORDINATE_M:g} m, and NaN for a lost joint"
+    )
+
+
 def decode_frame(data: bytes | bytearray | memoryview) -> SkeletonFrame:
     """Validate one message body and return the frame in canonical order, in metres.
 
@@ -204,8 +227,9 @@ def decode_frame(data: bytes | bytearray | memoryview) -> SkeletonFrame:
     layout = msg.get("layout")
     rows = _layout_rows(layout)
     positions = _positions(msg, len(layout))[rows]
-    if np.isinf(positions).any():
-        raise StreamFormatError("positions: infinite coordinates (send NaN for a lost joint)")
     if scale != 1.0:
         positions = positions * scale
+    problem = coordinate_problem(positions)
+    if problem:
+        raise StreamFormatError(problem)
     return SkeletonFrame(stream=stream, seq=seq, timestamp=float(t), positions=positions)

@@ -52,6 +52,9 @@ def _write(tmp_path, text):
         ("[data]\ntest_height_m = 1.25\n", "data.test_height_m", "training height"),
         ("[data]\ntest_height_m = 2.0\n", "data.test_height_m", "between"),
         ('[robot]\ntarget = "url"\n', "robot.url", "tcp://"),
+        ('[robot]\ntarget = "url"\nurl = "tcp://nao.local"\n', "robot.url", "no port"),
+        ('[robot]\ntarget = "url"\nurl = "tcp://nao.local:x"\n', "robot.url", "port must"),
+        ('[robot]\ntarget = "url"\nurl = "tcp://:9560"\n', "robot.url", "no host"),
         ('[data]\ninteraction = "shaking"\n', "data.interaction", "punching and kicking only"),
         (
             '[robot]\ntarget = "url"\nurl = "tcp://nao:9560"\nphysical = true\n',
@@ -137,3 +140,11 @@ def test_realtime_keys_reach_the_streamer():
         )
     )
     assert tuned.realtime_priority == 10 and tuned.cpu_affinity == (1,)
+
+
+def test_values_are_set_as_given_not_read_as_toml():
+    odd = 'C:\\tmp\\a"b\tc'
+    config = load_config(LAUNCH_DIR / "dry_run.toml", ["run.out=x"], {"run.out": odd})
+    assert config.run.out == odd
+    with pytest.raises(ConfigError, match="section.key"):
+        load_config(LAUNCH_DIR / "dry_run.toml", values={"out": "x"})

@@ -149,10 +149,7 @@ def test_live_loop_hands_every_frame_to_the_sink_in_order():
     assert result.frames == 6 and list(result.handed_over) == sorted(result.handed_over)
 
 
-def test_live_loop_keeps_a_bounded_history(monkeypatch):
-    import launch.live
-
-    monkeypatch.setattr(launch.live, "KEEP_FRAMES", 4)
+def test_live_loop_keeps_every_frame():
     handed = []
     time = SimulatedTime()
     loop = LiveLoop(
@@ -162,9 +159,12 @@ def test_live_loop_keeps_a_bounded_history(monkeypatch):
         on_handover=handed.append,
         clock=time.clock,
     )
-    result = loop.run(time.replay(np.zeros((10, 15, 3)), fps=50.0), idle_timeout_s=1.0)
-    assert result.frames == 10 == len(handed)
-    assert len(result.human) == len(result.targets) == len(result.handed_over) == 4
+    positions = np.arange(5000 * 45, dtype=float).reshape(5000, 15, 3)  # > 1 block, > 3000
+    result = loop.run(time.replay(positions, fps=50.0), idle_timeout_s=1.0)
+    assert result.frames == 5000 == len(handed)
+    assert len(result.human) == len(result.targets) == len(result.handed_over) == 5000
+    np.testing.assert_array_equal(np.asarray(result.human), positions)
+    np.testing.assert_array_equal(result.answered_seqs, np.arange(5000))
 
 
 def test_timed_sink_times_each_frame_to_the_next_send():
@@ -230,3 +230,66 @@ def test_live_loop_skips_frames_the_model_cannot_answer():
     )
     assert (result.frames, result.rejected, len(sink.targets)) == (4, 1, 4)
     assert "NaN" in result.last_rejected
+    # the rejected frame is kept too, marked, and its reason counted
+    np.testing.assert_array_equal(np.asarray(result.human), positions)
+    assert np.asarray(result.answered).tolist() == [True, True, False, True, True]
+    np.testing.assert_array_equal(result.answered_seqs, [0, 1, 3, 4])
+    assert list(result.rejected_reasons.values()) == [1]
+
+
+def test_live_loop_counts_at_most_a_few_distinct_rejection_reasons():
+    from launch.live import MAX_REASONS, OTHER_REASONS, LiveResult
+
+    result = LiveResult()
+    for i in range(MAX_REASONS + 5):
+        result.count_rejection(f"reason {i}")
+    result.count_rejection("reason 0")
+    assert len(result.rejected_reasons) == MAX_REASONS + 1
+    assert result.rejected_reasons[OTHER_REASONS] == 5
+    assert result.rejected_reasons["reason 0"] == 2 and result.rejected == MAX_REASONS + 6
+
+
+class InterruptingSource:
+    """A replay that is interrupted (as SIGTERM's handler does) after ``after`` frames."""
+
+    def __init__(self, replay, after):
+        self.replay, self.after, self.counts = replay, after, replay.counts
+        self.finished = False
+
+    def next_frame(self, timeout_s):
+        if self.replay.counts.accepted >= self.after:
+            raise KeyboardInterrupt("SIGTERM")
+        return self.replay.next_frame(timeout_s)
+
+    def close(self):
+        pass
+
+
+def test_live_loop_interrupted_keeps_what_it_received():
+    time = SimulatedTime()
+    source = InterruptingSource(time.replay(np.zeros((50, 15, 3)), fps=50.0), after=7)
+    loop = LiveLoop(FixedProducer(), RecordingSink(), LatencyRecorder(), clock=time.clock)
+    try:
+        result = loop.run(source, idle_timeout_s=1.0)
+    except KeyboardInterrupt:
+        pytest.fail("the interrupt escaped the live loop with what it had received")
+    assert result.interrupted == "SIGTERM"
+    assert result.frames == len(result.human) == len(result.targets) == 7
+
+
+def test_live_result_realigns_columns_an_interrupt_cut_short():
+    from launch.live import LiveResult
+
+    result = LiveResult()
+    for seq in range(3):
+        result.targets.append(np.zeros(26))
+        result.handed_over.append(float(seq))
+        result.human.append(np.zeros((15, 3)))
+        result.seqs.append(seq)
+        result.answered.append(True)
+    result.targets.append(np.zeros(26))  # frame 3 interrupted after its target
+    result.handed_over.append(3.0)
+    result.human.append(np.zeros((15, 3)))
+    result.realign()
+    assert result.frames == 3
+    assert [len(c) for c in (result.human, result.seqs, result.targets)] == [3, 3, 3]

@@ -10,6 +10,7 @@ from interaction.layouts import HUMAN_JOINTS, K3HI_ORDER
 from launch.exceptions import StreamFormatError
 from launch.stream_format import (
     FORMAT,
+    MAX_COORDINATE_M,
     MAX_MESSAGE_BYTES,
     SkeletonFrame,
     decode_frame,
@@ -122,3 +123,19 @@ def test_garbage_is_a_format_error(data):
 def test_frame_shape_is_checked():
     with pytest.raises(StreamFormatError, match=r"shape \(15, 3\)"):
         SkeletonFrame(stream=0, seq=0, timestamp=0.0, positions=np.zeros((14, 3)))
+
+
+@pytest.mark.parametrize(
+    ("value", "units"), [(1e308, "m"), (-1001.0, "m"), (2e6, "mm"), (float("inf"), "mm")]
+)
+def test_coordinates_beyond_the_plausible_range_are_malformed(value, units):
+    p = np.zeros((15, 3))
+    p[HUMAN_JOINTS.index("l_hand"), 2] = value
+    with pytest.raises(StreamFormatError, match=r"joint l_hand has an? .* z coordinate"):
+        decode_frame(_message(positions=p.tolist(), units=units))
+
+
+def test_coordinates_at_the_plausible_range_are_kept():
+    p = np.full((15, 3), MAX_COORDINATE_M)
+    p[0] = np.nan  # a lost joint is not out of range
+    np.testing.assert_array_equal(decode_frame(_message(positions=p.tolist())).positions, p)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from interaction.exceptions import InteractionError
 from launch.cli import CliError
 from launch.exceptions import LaunchError
 from launch.publisher import FaultPlan, SkeletonPublisher, publish_recording
+from launch.stream_format import coordinate_problem
 
 NAME = "publish"
 HELP = "replay a recording onto the live skeleton stream (ZeroMQ PUB)"
@@ -58,22 +60,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
-    """The (T, 15, 3) positions [m] and frame rate [Hz] that FILE names."""
-    if args.file == "synthetic":
-        from launch.pipeline import synthetic_attack
+    """The (T, 15, 3) positions [m] and frame rate [Hz] that FILE names, checked against
+    the stream format (:func:`launch.stream_format.coordinate_problem`)."""
+    positions, fps = _read_person(args)
+    return _checked(args.file, positions, fps)
 
-        positions, fps = synthetic_attack(args.interaction, args.height)
-        return positions, fps
+
+def _read_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
     path = Path(args.file)
-    if not path.is_file():
-        raise CliError(f"{path}: no such file")
-    suffix = path.suffix.lower()
     try:
+        if args.file == "synthetic":
+            from launch.pipeline import synthetic_attack
+
+            return synthetic_attack(args.interaction, args.height)
+        if not path.is_file():
+            raise CliError(f"{path}: no such file")
+        suffix = path.suffix.lower()
         if suffix == ".npz":
             with np.load(path, allow_pickle=False) as data:
                 if "positions" not in data or "fps" not in data:
                     raise CliError(f"{path}: an .npz needs 'positions' (T, 15, 3) and 'fps'")
-                return np.asarray(data["positions"], dtype=float), float(data["fps"])
+                fps = np.asarray(data["fps"])
+                if fps.size != 1 or fps.dtype.kind not in "iuf":
+                    raise CliError(
+                        f"{path}: 'fps' must be one number [Hz], got {fps.dtype} of shape"
+                        f" {fps.shape}"
+                    )
+                return np.asarray(data["positions"], dtype=float), float(fps.reshape(()))
         from interaction import datasets
 
         if suffix == ".txt":
@@ -88,8 +101,21 @@ def load_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
     except (OSError, ValueError, KeyError) as exc:
         raise CliError(f"{path}: cannot read: {exc}") from None
     except (LaunchError, InteractionError) as exc:
-        raise CliError(str(exc)) from None
+        raise CliError(f"{args.file}: {exc}") from None
     raise CliError(f"{path}: unknown recording type {suffix!r} (.npz, .txt, .mat, .bvh)")
+
+
+def _checked(name: str, positions: np.ndarray, fps: float) -> tuple[np.ndarray, float]:
+    """Refuse what subscribers would count as malformed, before anything is sent."""
+    positions = np.asarray(positions, dtype=float)
+    if positions.ndim != 3 or positions.shape[1:] != (15, 3) or len(positions) == 0:
+        raise CliError(f"{name}: positions must be (T, 15, 3) with T >= 1, got {positions.shape}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise CliError(f"{name}: fps must be a finite number > 0 [Hz], got {fps}")
+    problem = coordinate_problem(positions)
+    if problem:
+        raise CliError(f"{name}: {problem}")
+    return positions, fps
 
 
 def run(args: argparse.Namespace) -> int:

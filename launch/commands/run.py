@@ -8,9 +8,10 @@ key can be overridden with ``--set section.key=VALUE``; ``--data DIR`` is short 
 
 Writes ``report.json``, ``animation.gif`` (human red, NAO blue), ``telemetry.msgpack``,
 ``human.npz`` (the human input, replayable with ``nao-duet publish``) and, with a
-simulated NAO, ``robot_record.msgpack`` (everything the robot received). Exit code 0
-when the run passed, 1 when it failed (e.g. the robot recorded a violation), 2 for a bad
-config.
+simulated NAO, ``robot_record.msgpack`` (everything the robot received). Ctrl-C or
+SIGTERM while streaming still writes ``human.npz`` and ``report.json`` (saying the run was
+interrupted). Exit code 0 when the run passed, 1 when it failed (e.g. the robot recorded a
+violation), 2 for a bad config or output folder, 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -51,15 +52,17 @@ def run(args: argparse.Namespace) -> int:
     """Load the config, run, print the summary; 0 = passed, 1 = failed."""
     from launch.pipeline import run_launch
 
-    overrides = list(args.overrides)
+    # Paths go into the config as they are: pasted into TOML text, a backslash or a
+    # quote in them would be read as an escape.
+    values = {}
     if args.data:
         if not Path(args.data).is_dir():
             raise CliError(f"--data {args.data}: no such folder")
-        overrides.append(f'data.dataset="{Path(args.data).as_posix()}"')
+        values["data.dataset"] = args.data
     if args.out:
-        overrides.append(f'run.out="{Path(args.out).as_posix()}"')
+        values["run.out"] = args.out
     try:
-        config = load_config(args.config, overrides)
+        config = load_config(args.config, args.overrides, values)
     except ConfigError as exc:
         raise CliError(str(exc)) from None
     previous = signal.signal(signal.SIGTERM, _terminate)
@@ -73,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _terminate(signum: int, frame: object) -> None:
-    # SIGTERM takes the same path as Ctrl-C: the streamer blends to the safe posture and
-    # the robot is left in robot.exit_posture before the process ends.
-    raise KeyboardInterrupt
+    # SIGTERM takes the same path as Ctrl-C: the streamer blends to the safe posture, the
+    # robot is left in robot.exit_posture and what was received is saved; the argument
+    # is what the report names as the cause.
+    raise KeyboardInterrupt(signal.Signals(signum).name)

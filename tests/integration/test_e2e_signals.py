@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -42,6 +43,10 @@ def test_sigterm_mid_run_blends_to_stand_init(tmp_path):
     text = "".join(lines) + out
     assert process.returncode == 130, text
     assert "interrupted" in text and "leaving the robot in StandInit" in text
+    # what was received is saved, and the report says why the run ended early
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["frames"]["interrupted_by"] == "SIGTERM" and not report["passed"]
+    assert len(np.load(tmp_path / "human.npz")["positions"]) == report["frames"]["accepted"] > 0
     commands = received_set_angles(tmp_path / "robot_record.msgpack")
     assert len(commands) > 100
     assert_inside_limits(commands)

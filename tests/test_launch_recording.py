@@ -1,0 +1,112 @@
+"""What a run records survives: an interrupted run still writes human.npz and report.json."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+
+import numpy as np
+import pytest
+from test_launch_pieces import FixedProducer, InterruptingSource
+
+import launch.pipeline as pipeline
+from launch.config import LaunchConfig
+from launch.live import LiveLoop
+from launch.sources import ReplaySource
+from robot.joints import JOINT_NAMES
+
+
+class Neutral(FixedProducer):
+    def neutral(self):
+        return np.zeros(len(JOINT_NAMES))
+
+
+class Sink:
+    superseded = 0
+
+    def set_target(self, angles):
+        pass
+
+
+@pytest.fixture
+def offline_run(monkeypatch):
+    """run_launch with the model, the robot and the streamer replaced by stand-ins; the
+    live loop is real and is interrupted (as by SIGTERM) after 6 frames."""
+    from robot.telemetry import TelemetryWriter
+
+    trained = pipeline.TrainedModel(
+        model=None, mode="robot", producer_factory=Neutral, info={"training_s": 0.0}
+    )
+    monkeypatch.setattr(pipeline, "train_model", lambda *a, **k: trained)
+
+    @contextlib.contextmanager
+    def robot(config, out, log):
+        yield pipeline.RobotLink(session=None, url="tcp://stand-in:1")
+
+    monkeypatch.setattr(pipeline, "open_robot", robot)
+    monkeypatch.setattr(pipeline, "open_estop", lambda *a: None)
+    monkeypatch.setattr(pipeline, "prepare_physical_robot", lambda *a: {})
+    monkeypatch.setattr(pipeline, "leave_safe", lambda *a: None)
+    monkeypatch.setattr(pipeline, "robot_record", lambda link: {})
+
+    def stream_live(config, link, producer, open_source, telemetry_path, latency, *rest):
+        TelemetryWriter(telemetry_path, JOINT_NAMES, 83.3).close()
+        replay = open_source()
+        assert isinstance(replay, ReplaySource)
+        source = InterruptingSource(replay, after=6)
+        result = LiveLoop(producer, Sink(), latency).run(source)
+        return result, None, Sink(), source
+
+    monkeypatch.setattr(pipeline, "stream_live", stream_live)
+    return trained
+
+
+def _config(tmp_path):
+    config = LaunchConfig().replace("report", animation=False)
+    return config.replace("run", out=str(tmp_path))
+
+
+def test_an_interrupted_run_saves_the_human_input_and_a_report(offline_run, tmp_path):
+    with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+        pipeline.run_launch(_config(tmp_path), log=lambda _: None)
+    human = np.load(tmp_path / "human.npz")
+    assert human["positions"].shape == (6, 15, 3) and human["fps"] == 30.0
+    assert (np.diff(human["seq"]) > 0).all() and not human["rejected"].any()
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert not report["passed"] and report["frames"]["interrupted_by"] == "SIGTERM"
+    assert any("interrupted (SIGTERM)" in f for f in report["failures"])
+    assert report["artefacts"]["human_input"] == str(tmp_path / "human.npz")
+
+
+def test_an_interrupt_while_reporting_still_writes_the_report(offline_run, tmp_path, monkeypatch):
+    def analyse(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "_analyse", analyse)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run_launch(_config(tmp_path), log=lambda _: None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["frames"]["interrupted_by"] == "SIGTERM"  # the first cause is kept
+    assert len(np.load(tmp_path / "human.npz")["positions"]) == 6
+
+
+def test_frames_the_model_rejects_are_saved_marked(offline_run, tmp_path):
+    from interaction.exceptions import FeatureError
+
+    class EveryOther(Neutral):
+        calls = 0
+
+        def __call__(self, positions, latency):
+            EveryOther.calls += 1
+            if EveryOther.calls % 2 == 0:
+                raise FeatureError("a degenerate skeleton")
+            return super().__call__(positions, latency)
+
+    offline_run.producer_factory = EveryOther
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run_launch(_config(tmp_path), log=lambda _: None)
+    human = np.load(tmp_path / "human.npz")
+    assert human["rejected"].tolist() == [False, True] * 3
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["frames"]["rejected_by_model"] == 3
+    assert report["frames"]["rejected_reasons"] == {"FeatureError: a degenerate skeleton": 3}
