@@ -115,7 +115,8 @@ class _Tokens:
             raise DatasetError(f"{self.source}: BVH {what} is not a number: {token!r}") from None
 
 
-def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> None:
+def _parse_joint_header(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> int:
+    """Read ``{ OFFSET .. CHANNELS ..`` of one joint, append it and return its index."""
     tokens.expect("{")
     tokens.expect("OFFSET")
     offset = np.array([tokens.number(f"OFFSET of {name}") for _ in range(3)])
@@ -127,14 +128,25 @@ def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]
     for channel in channels:
         if channel not in _ROTATION_CHANNELS and channel not in _POSITION_CHANNELS:
             raise DatasetError(f"{tokens.source}: BVH joint {name} has unknown channel {channel}")
-    index = len(joints)
     joints.append(BvhJoint(name, parent, offset, channels))
-    while True:
+    return len(joints) - 1
+
+
+def _parse_hierarchy(tokens: _Tokens, root: str, joints: list[BvhJoint]) -> None:
+    """Parse the root joint and everything below it, appending joints in file order.
+
+    Iterative, with an explicit stack of open joints: a deep (or hostile) hierarchy must
+    not hit Python's recursion limit.
+    """
+    open_joints = [(_parse_joint_header(tokens, root, -1, joints), root)]
+    while open_joints:
+        index, name = open_joints[-1]
         token = tokens.next(f"JOINT, End Site or '}}' in {name}")
         if token == "}":
-            return
-        if token == "JOINT":
-            _parse_joint(tokens, tokens.next("joint name"), index, joints)
+            open_joints.pop()
+        elif token == "JOINT":
+            child = tokens.next("joint name")
+            open_joints.append((_parse_joint_header(tokens, child, index, joints), child))
         elif token == "End":
             tokens.expect("Site")
             tokens.expect("{")
@@ -167,7 +179,7 @@ def parse_bvh(text: str, source: str = "<bvh>") -> BvhMotion:
     tokens.expect("HIERARCHY")
     tokens.expect("ROOT")
     joints: list[BvhJoint] = []
-    _parse_joint(tokens, tokens.next("root name"), -1, joints)
+    _parse_hierarchy(tokens, tokens.next("root name"), joints)
     n_channels = sum(len(j.channels) for j in joints)
 
     lines = [line.strip() for line in motion.strip().splitlines()]

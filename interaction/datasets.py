@@ -29,6 +29,8 @@ import hashlib
 import logging
 import pathlib
 import re
+import struct
+import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -289,14 +291,20 @@ def read_k3hi(path: str | pathlib.Path) -> np.ndarray:
     path = pathlib.Path(path)
     try:
         content = scipy.io.loadmat(path)
-    # scipy reports a corrupt file with any of these (IndexError on garbage bytes).
+    # scipy reports a corrupt file with any of these (IndexError on garbage bytes,
+    # zlib.error on a flipped byte in a compressed variable, MemoryError on a bad size).
     except (
         OSError,
+        EOFError,
         ValueError,
         TypeError,
         IndexError,
         KeyError,
+        OverflowError,
+        MemoryError,
         NotImplementedError,
+        struct.error,
+        zlib.error,
         scipy.io.matlab.MatReadError,
     ) as exc:
         raise DatasetError(f"{path}: cannot read K3HI .mat file: {exc!r}") from None
@@ -369,6 +377,9 @@ class ManifestRow:
         return self.actor == UNLABELLED_ROLE or self.reactor == UNLABELLED_ROLE
 
 
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
 def _dataset_name(label: str, path: str, where: str) -> str:
     text = label.strip().lower()
     for name in ("sbu", "k3hi", "cmu"):
@@ -383,7 +394,8 @@ def read_manifest(root: str | pathlib.Path) -> list[ManifestRow]:
     Raises:
         DatasetError: The manifest is missing, lacks a required column, or has a row with
             the wrong number of fields, a bad frame count, an unknown dataset or
-            interaction, or a path outside the folder.
+            interaction, a path outside the folder, a ``sha256`` that is neither empty
+            (optional: no check) nor 64 hex digits, or two differing rows for one path.
     """
     manifest = pathlib.Path(root) / "MANIFEST.tsv"
     try:
@@ -400,7 +412,7 @@ def read_manifest(root: str | pathlib.Path) -> list[ManifestRow]:
         raise DatasetError(f"{manifest}: missing column(s) {', '.join(missing)} in the header")
     col = {name: header.index(name) for name in MANIFEST_COLUMNS}
     rows: list[ManifestRow] = []
-    seen: set[str] = set()
+    seen: dict[str, tuple[int, list[str]]] = {}
     for line_number, fields in enumerate(reader, start=2):
         if not fields or all(not f.strip() for f in fields):
             continue
@@ -408,9 +420,18 @@ def read_manifest(root: str | pathlib.Path) -> list[ManifestRow]:
         if len(fields) != len(header):
             raise DatasetError(f"{where}: {len(fields)} fields, the header has {len(header)}")
         path = fields[col["path"]].strip()
+        stripped = [f.strip() for f in fields]
         if path in seen:
-            # The shared manifest lists the CMU pair twice; identical rows are harmless.
-            continue
+            # A repeated identical row is harmless; a differing one leaves the file ambiguous.
+            first_line, first_fields = seen[path]
+            if stripped == first_fields:
+                continue
+            pairs = zip(header, first_fields, stripped, strict=True)
+            differ = [name for name, a, b in pairs if a != b]
+            raise DatasetError(
+                f"{manifest}: lines {first_line} and {line_number} both list {path} but"
+                f" differ in {', '.join(differ)}"
+            )
         relative = pathlib.PurePosixPath(path)
         if not path or relative.is_absolute() or ".." in relative.parts:
             raise DatasetError(f"{where}: path {path!r} must be relative, inside the folder")
@@ -426,7 +447,13 @@ def read_manifest(root: str | pathlib.Path) -> list[ManifestRow]:
             interaction = normalise_interaction(fields[col["interaction"]])
         except DatasetError as exc:
             raise DatasetError(f"{where}: {exc}") from None
-        seen.add(path)
+        sha256 = fields[header.index("sha256")].strip().lower() if "sha256" in header else ""
+        if sha256 and not _SHA256.fullmatch(sha256):
+            raise DatasetError(
+                f"{where}: sha256 {fields[header.index('sha256')]!r} is not 64 hex digits"
+                " (leave the column empty to skip the check)"
+            )
+        seen[path] = (line_number, stripped)
         rows.append(
             ManifestRow(
                 path=path,
@@ -437,7 +464,7 @@ def read_manifest(root: str | pathlib.Path) -> list[ManifestRow]:
                 reactor=fields[col["reactor"]].strip(),
                 role_source=fields[col["role_source"]].strip(),
                 line=line_number,
-                sha256=fields[header.index("sha256")].strip().lower() if "sha256" in header else "",
+                sha256=sha256,
             )
         )
     return rows
@@ -496,12 +523,9 @@ def _group_rows(rows: Iterable[ManifestRow]) -> list[RecordingEntry]:
     return entries
 
 
-_SHA256 = re.compile(r"^[0-9a-f]{64}$")
-
-
 def _check_checksum(row: ManifestRow, root: pathlib.Path) -> None:
     """Refuse a file whose bytes differ from the manifest's SHA-256 (when it gives one)."""
-    if not _SHA256.match(row.sha256):
+    if not row.sha256:
         return
     path = root / row.path
     try:

@@ -85,6 +85,34 @@ DEFAULT_HISTORY = {"fnn": {"kicking": 5, "default": 10}, "rnn": {"default": 2}}
 FNN, current plus 2 previous for the Elman net."""
 
 
+MAX_HISTORY = 300
+"""Largest window (``history``, ``linear_history``) in previous postures: 10 s at 30 Hz.
+Window memory and the trainers' Jacobians grow with it (100000 took 19 GB)."""
+
+MAX_SEED = 2**64 - 1
+"""Largest ``seed`` (torch's limit; numpy takes any non-negative integer)."""
+
+_INT_FIELDS = ("hidden", "seed")
+_OPTIONAL_INT_FIELDS = (
+    "history",
+    "linear_history",
+    "actor_components",
+    "reactor_components",
+    "epochs",
+)
+_REAL_FIELDS = ("variance", "fps", "val_fraction", "time_limit", "learning_rate", "weight_decay")
+_BOOL_FIELDS = ("actor_place", "mirror")
+
+
+def _is_int(value: object) -> bool:
+    # bool is an int subclass: True would pass as 1 (fps=true in a JSON loads as 1 Hz).
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _is_real(value: object) -> bool:
+    return _is_int(value) or isinstance(value, (float, np.floating))
+
+
 class ModelFileError(InteractionError):
     """A model file pair that is missing, damaged, from a newer version or inconsistent."""
 
@@ -102,8 +130,10 @@ class ModelConfig:
     Attributes:
         net: ``"fnn"`` or ``"rnn"``.
         hidden: Number of tanh units.
-        history: Previous actor postures in the input window; None = the paper's default
-            for ``net`` and the recordings' interaction (see :func:`default_history`).
+        history: Previous actor postures in the input window, at most
+            :data:`MAX_HISTORY` and fewer than the frames of the shortest training
+            recording; None = the paper's default for ``net`` and the recordings'
+            interaction (see :func:`default_history`).
         trainer: ``"lm"``, ``"br"``, ``"adam"``, or None = ``lm`` for the FNN, ``br``
             for the Elman net, as the paper.
         actor_features: Feature kind of the actor (``"angles"`` or ``"positions"``).
@@ -123,7 +153,8 @@ class ModelConfig:
         scaling: ``"minmax"`` (MATLAB's mapminmax: each column's range to [-1, 1]) or
             ``"symmetric"`` (``-max|z| .. max|z|`` to [-1, 1], so the mean posture, the
             origin of a PCA space, stays at 0 where weight decay pulls the output).
-        seed: Seed of the weight initialisation and the validation split.
+        seed: Seed of the weight initialisation and the validation split, an integer in
+            [0, :data:`MAX_SEED`].
         shortcut: ``"blend"`` (default): the paper's net, trained as usual on the
             training part, and the ridge map (``ridge_penalty``), mixed as
             ``s * net + (1 - s) * ridge`` with the net's share ``s`` (0 to 1, steps of
@@ -199,17 +230,25 @@ class ModelConfig:
     mirror: bool = True
 
     def __post_init__(self) -> None:
-        problems = []
+        problems = self._type_problems()
+        if problems:
+            raise InteractionError("invalid model configuration: " + "; ".join(problems))
         if self.net not in ("fnn", "rnn"):
             problems.append(f"net must be 'fnn' or 'rnn', got {self.net!r}")
         if self.trainer is not None and self.trainer not in TRAINERS:
             problems.append(f"trainer must be one of {', '.join(TRAINERS)}, got {self.trainer!r}")
         if self.hidden < 1:
             problems.append(f"hidden must be >= 1, got {self.hidden}")
-        if self.history is not None and self.history < 0:
-            problems.append(f"history must be >= 0, got {self.history}")
-        if self.linear_history is not None and self.linear_history < 0:
-            problems.append(f"linear_history must be >= 0, got {self.linear_history}")
+        for name in ("history", "linear_history"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                problems.append(f"{name} must be >= 0, got {value}")
+            elif value is not None and value > MAX_HISTORY:
+                problems.append(
+                    f"{name} must be <= {MAX_HISTORY} previous postures (MAX_HISTORY), got {value}"
+                )
+        if not 0 <= self.seed <= MAX_SEED:
+            problems.append(f"seed must be in [0, 2**64 - 1], got {self.seed}")
         for name in ("actor_components", "reactor_components"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -241,6 +280,23 @@ class ModelConfig:
             problems.append(f"time_limit must be > 0 s, got {self.time_limit}")
         if problems:
             raise InteractionError("invalid model configuration: " + "; ".join(problems))
+
+    def _type_problems(self) -> list[str]:
+        """Fields of the wrong type, checked before any comparison can raise TypeError."""
+        problems = []
+        for name in _INT_FIELDS + _OPTIONAL_INT_FIELDS:
+            value = getattr(self, name)
+            if not (_is_int(value) or (value is None and name in _OPTIONAL_INT_FIELDS)):
+                problems.append(f"{name} must be an integer, got {value!r}")
+        for name in _REAL_FIELDS:
+            value = getattr(self, name)
+            if not _is_real(value):
+                problems.append(f"{name} must be a number, got {value!r}")
+        for name in _BOOL_FIELDS:
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                problems.append(f"{name} must be true or false, got {value!r}")
+        return problems
 
     @property
     def resolved_trainer(self) -> str:
@@ -457,6 +513,22 @@ def _require(document: dict[str, Any], key: str, kind: type, where: str) -> Any:
     return value
 
 
+_METADATA_NAME_LISTS = ("interactions", "datasets", "training_recordings", "validation_recordings")
+"""Metadata keys that, when present, must be lists of strings (``nao-duet evaluate`` reads
+them to split held-out recordings from training ones)."""
+
+
+def _check_metadata(metadata: dict[str, Any], where: str) -> None:
+    for key in _METADATA_NAME_LISTS:
+        if key not in metadata:
+            continue
+        value = metadata[key]
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ModelFileError(
+                f"{where}: 'metadata' key {key!r} must be a list of strings, got {value!r}"
+            )
+
+
 def load_model(path: str | pathlib.Path) -> InteractionModel:
     """Read a model saved by :func:`save_model`.
 
@@ -465,8 +537,9 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
 
     Raises:
         ModelFileError: A file is missing, not JSON / not safetensors, from a newer
-            format version, lacks a key, does not match its recorded checksum, or holds
-            arrays inconsistent with each other. The message names the file and the key.
+            format version, lacks a key, has metadata of the wrong type, does not match
+            its recorded checksum, or holds arrays inconsistent with each other. The
+            message names the file and the key.
     """
     json_path, tensor_path = model_paths(path)
     where = str(json_path)
@@ -494,6 +567,7 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
     mapping_doc = _require(document, "mapping", dict, where)
     tensors_doc = _require(document, "tensors", dict, where)
     metadata = _require(document, "metadata", dict, where)
+    _check_metadata(metadata, where)
     expected_digest = _require(tensors_doc, "sha256", str, f"{where} 'tensors'")
     try:
         raw = tensor_path.read_bytes()
@@ -750,6 +824,16 @@ def fit_interaction_model(
         raise InteractionError("fit_interaction_model needs at least one recording")
     started = time.perf_counter()
     originals = [r.resample(cfg.fps) for r in recordings]
+    shortest = min(originals, key=lambda r: r.frames)
+    for name in ("history", "linear_history"):
+        window = getattr(cfg, name)
+        # Longer, every window of that recording would reach into its padded first frame.
+        if window is not None and window >= shortest.frames:
+            raise InteractionError(
+                f"{name} {window} must be shorter than the shortest training recording,"
+                f" {shortest.source} ({shortest.frames} frames at {cfg.fps:g} Hz): use at"
+                f" most {shortest.frames - 1}"
+            )
     copies = 2 if cfg.mirror else 1
     recs = originals + ([mirrored(r) for r in originals] if cfg.mirror else [])
     n_originals = len(originals)

@@ -15,17 +15,21 @@ Tracking dropouts: a frame that is ``None`` or all NaN counts as missing, and th
 observed posture (and place) is held (as if the person stood still), so the window and the
 recurrent state keep moving at the frame rate. A partial frame (some joints NaN) has its
 missing joints filled from the last complete frame, moved with the torso. Before any
-usable frame the responder answers with the reactor's mean posture. Wrong shapes or
-infinite values are bad input and raise :class:`~interaction.exceptions.InteractionError`.
+usable frame the responder answers with the reactor's mean posture. Wrong shapes, values
+that are not real numbers, infinite values and coordinates beyond :data:`MAX_POSITION`
+(1 km: no tracker reports that, and such values overflow the torso-relative encoding) are
+bad input and raise :class:`~interaction.exceptions.InteractionError`; a rejected frame
+never reaches the history window or the recurrent state.
 
 The per-frame maths is numpy on arrays extracted once: for position features both
 encoders and both PCA projections are folded into matrix products, and the mapping's
 scalings into its weights (:class:`~interaction.mapping.MappingState`). Encoders that
 offer ``encode_frame(body)`` / ``decode_frame(features)`` (the angle features do) are
 called on the one frame directly; any other encoder through its batch methods. The
-frame is checked once, here (shape, then one sum that is finite exactly when no joint
-is NaN or infinite), so the encoder's frame path does no checking of its own. The
-reactor's skeleton is decoded only when :attr:`Response.skeleton` is read.
+frame is checked once, here (shape, then one maximum of absolute values that is within
+:data:`MAX_POSITION` exactly when no joint is NaN, infinite or absurd), so the encoder's
+frame path does no checking of its own. The reactor's skeleton is decoded only when
+:attr:`Response.skeleton` is read.
 """
 
 from __future__ import annotations
@@ -40,6 +44,9 @@ from interaction.exceptions import InteractionError
 from interaction.layouts import HUMAN_INDEX, HUMAN_JOINTS
 from interaction.model import InteractionModel
 from interaction.place import ReactorPlace
+
+MAX_POSITION = 1e3
+"""Largest accepted absolute joint coordinate, in metres [m]."""
 
 _N = len(HUMAN_JOINTS)
 _TORSO = HUMAN_INDEX["torso"]
@@ -186,10 +193,11 @@ class Responder:
             The reactor's response for this frame.
 
         Raises:
-            InteractionError: ``frame`` has the wrong shape or holds infinite values, or
-                (:class:`~interaction.exceptions.FeatureError`) its skeleton is degenerate
-                (no left-right line, a zero-length bone). The responder is then left as
-                it was: the frame is not counted and sets no heading.
+            InteractionError: ``frame`` is not an array of real numbers, has the wrong
+                shape, holds infinite values or coordinates beyond :data:`MAX_POSITION`,
+                or (:class:`~interaction.exceptions.FeatureError`) its skeleton is
+                degenerate (no left-right line, a zero-length bone). The responder is
+                then left as it was: the frame is not counted and sets no heading.
         """
         complete, filled = self._complete(frame)
         if complete is None:
@@ -211,18 +219,22 @@ class Responder:
         """The frame with missing joints filled, or None if it cannot be used."""
         if frame is None:
             return None, 0
-        p = np.asarray(frame, dtype=np.float64)
+        p = _as_positions(frame)
         if p.shape != (_N, 3):
             raise InteractionError(f"responder frames must have shape ({_N}, 3), got {p.shape}")
-        if math.isfinite(p.sum()):
-            # The usual frame, in one reduction: a NaN or an inf would make the sum one.
+        largest = np.abs(p).max()
+        if largest <= MAX_POSITION:
+            # The usual frame, in one reduction: False for a NaN, an inf or a huge value.
             return p, 0
         if np.isinf(p).any():
             raise InteractionError("responder frame holds infinite positions")
         missing = np.isnan(p).any(axis=1)
         if not missing.any():
-            return p, 0
-        if missing.all() or self._last_frame is None:
+            _check_bounded(largest)
+        if missing.all():
+            return None, 0
+        _check_bounded(np.nanmax(np.abs(p)))
+        if self._last_frame is None:
             return None, 0
         # Missing joints follow the torso (or, without it, the mean of the seen joints).
         if not missing[_TORSO]:
@@ -246,9 +258,15 @@ class Responder:
             features = self._actor_encode_frame((frame - frame[_TORSO]) @ rotation_t)
         else:
             features = self.model.actor_features.encode(frame[None], reference)[0]
+        posture = (features - self._a_mean) @ self._a_components_t
+        if not math.isfinite(posture.sum()):
+            # Bounded positions should not get here; a NaN posture would poison the state.
+            raise InteractionError(
+                "responder frame gives a non-finite actor posture (check the joint positions)"
+            )
         # Kept only once the frame encoded: a rejected first frame sets no heading.
         self._reference, self._rotation_t = reference, rotation_t
-        return (features - self._a_mean) @ self._a_components_t
+        return posture
 
     def _answer(self, posture: np.ndarray, observed: bool, filled: int) -> Response:
         posture = np.array(posture)
@@ -265,3 +283,27 @@ class Responder:
         if self._reactor_decode_frame is not None:
             return self._reactor_decode_frame(features)
         return self.model.reactor_features.decode(features[None])[0]
+
+
+def _as_positions(frame: object) -> np.ndarray:
+    """``frame`` as a float64 array, refusing anything that is not real numbers."""
+    try:
+        p = np.asarray(frame)
+    except ValueError as error:  # ragged nested lists
+        raise InteractionError(
+            f"responder frame is not a rectangular array of positions: {error}"
+        ) from None
+    if p.dtype.kind not in "iuf":
+        raise InteractionError(
+            "responder frame must hold real numbers (positions in metres), got an array of"
+            f" dtype {p.dtype} from {type(frame).__name__}"
+        )
+    return p.astype(np.float64, copy=False)
+
+
+def _check_bounded(largest: float) -> None:
+    if largest > MAX_POSITION:
+        raise InteractionError(
+            f"responder frame holds a coordinate of {largest:.3g} m, beyond the"
+            f" {MAX_POSITION:g} m accepted (MAX_POSITION): not a tracked position"
+        )

@@ -70,6 +70,35 @@ def test_malformed_bvh(edit, message):
         parse_bvh(edit(TWO_LINKS), "bad.bvh")
 
 
+def _chain(depth: int) -> str:
+    """A BVH whose joints nest ``depth`` deep, each 1 unit above its parent."""
+    opening = [
+        "HIERARCHY",
+        "ROOT J0",
+        "{",
+        "OFFSET 0 0 0",
+        "CHANNELS 3 Xposition Yposition Zposition",
+    ]
+    for i in range(1, depth):
+        opening += [f"JOINT J{i}", "{", "OFFSET 0 1 0", "CHANNELS 0"]
+    closing = ["}"] * depth
+    return "\n".join(opening + closing + ["MOTION", "Frames: 1", "Frame Time: 0.5", "1 2 3"])
+
+
+def test_a_deep_hierarchy_parses_without_recursion():
+    motion = parse_bvh(_chain(3000), "deep.bvh")
+    assert len(motion.joints) == 3000
+    assert [j.parent for j in motion.joints[:3]] == [-1, 0, 1]
+    assert motion.joints[-1].parent == 2998
+    np.testing.assert_allclose(forward_kinematics(motion)[0, -1], [1.0, 2.0 + 2999, 3.0])
+
+
+def test_an_unclosed_deep_hierarchy_is_a_dataset_error():
+    text = _chain(50).replace("}\nMOTION", "MOTION")
+    with pytest.raises(DatasetError, match="deep.bvh: BVH hierarchy ended early.*in J0"):
+        parse_bvh(text, "deep.bvh")
+
+
 def test_unreadable_file_and_missing_joint(tmp_path):
     with pytest.raises(DatasetError, match="cannot read BVH"):
         load_bvh(tmp_path / "missing.bvh")

@@ -50,7 +50,7 @@ def _manifest(root: pathlib.Path, rows: list[tuple[str, ...]]) -> None:
     text = [HEADER]
     for path, dataset, interaction, frames, actor, reactor, role in rows:
         text.append(
-            "\t".join([path, "repo", dataset, interaction, frames, actor, reactor, role, "x"])
+            "\t".join([path, "repo", dataset, interaction, frames, actor, reactor, role, ""])
         )
     (root / "MANIFEST.tsv").write_text("\n".join(text) + "\n")
 
@@ -188,6 +188,30 @@ def test_k3hi_file_errors(tmp_path):
         read_k3hi(bad)
 
 
+def test_a_corrupt_compressed_k3hi_file_is_a_dataset_error(tmp_path):
+    # One flipped byte inside the zlib stream of a compressed variable.
+    good = tmp_path / "good.mat"
+    scipy.io.savemat(
+        good, {"curve_B": np.linspace(0.0, 1.0, 45 * 40).reshape(45, 40)}, do_compression=True
+    )
+    data = bytearray(good.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad = tmp_path / "skeleton_A.mat"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=f"{bad}: cannot read K3HI .mat file: error"):
+        read_k3hi(bad)
+
+
+def test_the_shared_k3hi_file_with_one_flipped_byte(shared_data, tmp_path):
+    source = shared_data / "k3hi/punching/1/skeleton_A.mat"
+    data = bytearray(source.read_bytes())
+    data[5000] ^= 0x55
+    bad = tmp_path / "skeleton_A.mat"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="cannot read K3HI .mat file"):
+        read_k3hi(bad)
+
+
 def test_k3hi_rows_that_disagree_on_roles(tmp_path):
     _k3hi_folder(tmp_path)
     manifest = (tmp_path / "MANIFEST.tsv").read_text().splitlines()
@@ -236,12 +260,60 @@ def test_checksums_in_the_manifest_are_checked(sbu_folder):
     root, _ = sbu_folder
     digest = hashlib.sha256((root / SBU_REL).read_bytes()).hexdigest()
     manifest = root / "MANIFEST.tsv"
-    manifest.write_text(manifest.read_text().replace("\tx\n", f"\t{digest}\n"))
+    lines = manifest.read_text().splitlines()
+    manifest.write_text("\n".join([lines[0], lines[1] + digest]) + "\n")
     assert len(load_dataset(root)) == 1
     with (root / SBU_REL).open("a") as f:
         f.write("\n")  # one harmless extra byte still changes the file
     with pytest.raises(DatasetError, match="SHA-256 .* differs from MANIFEST.tsv line 2"):
         load_dataset(root)
+
+
+@pytest.mark.parametrize(
+    "sha256",
+    ["deadbeef", "a" * 63, "sha256:" + "a" * 64, "a" * 64 + "x", "g" * 64],
+)
+def test_a_malformed_checksum_is_an_error_not_a_skipped_check(sbu_folder, sha256):
+    root, _ = sbu_folder
+    manifest = root / "MANIFEST.tsv"
+    lines = manifest.read_text().splitlines()
+    manifest.write_text("\n".join([lines[0], lines[1] + sha256]) + "\n")
+    with pytest.raises(DatasetError, match="MANIFEST.tsv:2: sha256 .* is not 64 hex digits"):
+        load_dataset(root)
+
+
+def test_an_upper_case_checksum_is_checked(sbu_folder):
+    import hashlib
+
+    root, _ = sbu_folder
+    digest = hashlib.sha256((root / SBU_REL).read_bytes()).hexdigest().upper()
+    manifest = root / "MANIFEST.tsv"
+    lines = manifest.read_text().splitlines()
+    manifest.write_text("\n".join([lines[0], lines[1] + digest]) + "\n")
+    assert len(load_dataset(root)) == 1
+    (root / SBU_REL).write_text((root / SBU_REL).read_text() + "\n")
+    with pytest.raises(DatasetError, match="differs from MANIFEST.tsv line 2"):
+        load_dataset(root)
+
+
+def test_identical_duplicate_rows_are_skipped(sbu_folder):
+    root, _ = sbu_folder
+    manifest = root / "MANIFEST.tsv"
+    lines = manifest.read_text().splitlines()
+    manifest.write_text("\n".join([lines[0], lines[1], lines[1] + "  "]) + "\n")
+    assert len(read_manifest(root)) == 1
+
+
+def test_differing_duplicate_rows_are_an_error(sbu_folder):
+    root, _ = sbu_folder
+    manifest = root / "MANIFEST.tsv"
+    lines = manifest.read_text().splitlines()
+    kicking = lines[1].replace("\tpunching\t", "\tkicking\t")
+    manifest.write_text("\n".join([lines[0], lines[1], kicking]) + "\n")
+    with pytest.raises(
+        DatasetError, match=f"lines 2 and 3 both list {SBU_REL} but differ in interaction"
+    ):
+        read_manifest(root)
 
 
 def test_frame_count_must_match_manifest(sbu_folder):

@@ -170,3 +170,35 @@ def test_a_model_that_reads_the_actor_place_is_evaluated_with_the_recorded_react
 
 def _training_sources(root: pathlib.Path) -> list[str]:
     return [r.source for r in load_dataset(root) if "s03s04" not in r.source]
+
+
+@pytest.mark.parametrize("kind", ["below a file", "a file"])
+def test_a_plots_path_that_cannot_be_a_folder_exits_2(trained, tmp_path, capsys, kind):
+    root, fnn, _ = trained
+    existing = tmp_path / "taken.txt"
+    existing.write_text("not a folder\n")
+    plots = existing / "x" if kind == "below a file" else existing
+    code = main(["evaluate", "--model", str(fnn), "--data", str(root), "--plots", str(plots)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert f"--plots {plots}: cannot create the plots folder" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("interactions", "punching"),
+        ("datasets", [5]),
+        ("training_recordings", [[1]]),
+    ],
+)
+def test_a_model_with_malformed_metadata_exits_2(trained, tmp_path, capsys, key, value):
+    root, fnn, _ = trained
+    doc = json.loads(fnn.read_text())
+    doc["metadata"][key] = value
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    (tmp_path / "bad.safetensors").write_bytes(fnn.with_suffix(".safetensors").read_bytes())
+    assert main(["evaluate", "--model", str(bad), "--data", str(root)]) == 2
+    assert f"'metadata' key '{key}' must be a list of strings" in capsys.readouterr().err

@@ -168,6 +168,72 @@ def test_config_validation_and_unknown_keys():
     assert ModelConfig.from_json(ModelConfig().to_json()) == ModelConfig()
 
 
+@pytest.mark.parametrize(
+    ("values", "match"),
+    [
+        ({"seed": -1}, r"seed must be in \[0, 2\*\*64 - 1\], got -1"),
+        ({"seed": 2**64}, "seed must be in"),
+        ({"seed": True}, "seed must be an integer, got True"),
+        ({"seed": 1.5}, "seed must be an integer, got 1.5"),
+        ({"fps": True}, "fps must be a number, got True"),
+        ({"hidden": True}, "hidden must be an integer, got True"),
+        ({"history": False}, "history must be an integer, got False"),
+        ({"epochs": "5"}, "epochs must be an integer, got '5'"),
+        ({"variance": "0.9"}, "variance must be a number, got '0.9'"),
+        ({"time_limit": True}, "time_limit must be a number"),
+        ({"mirror": "no"}, "mirror must be true or false, got 'no'"),
+        ({"history": 100000}, "history must be <= 300 previous postures"),
+        ({"linear_history": 301}, "linear_history must be <= 300"),
+    ],
+)
+def test_config_types_seed_and_window_bounds(values, match):
+    with pytest.raises(InteractionError, match=match):
+        ModelConfig(**values)
+
+
+def test_config_bools_in_a_model_file_are_refused():
+    data = ModelConfig().to_json() | {"fps": True}
+    with pytest.raises(ModelFileError, match="fps must be a number, got True"):
+        ModelConfig.from_json(data)
+    assert ModelConfig(seed=np.int64(3), fps=np.float64(30.0), history=300).seed == 3
+
+
+def test_a_window_longer_than_the_shortest_recording_is_refused(recordings):
+    shortest = min(recordings, key=lambda r: r.frames)
+    with pytest.raises(
+        InteractionError,
+        match=f"history {shortest.frames} must be shorter than the shortest training"
+        f" recording, {shortest.source} \\({shortest.frames} frames at 30 Hz\\)",
+    ):
+        fit_interaction_model(recordings, ModelConfig(history=shortest.frames, epochs=1))
+    with pytest.raises(InteractionError, match="linear_history"):
+        fit_interaction_model(
+            recordings, ModelConfig(net="rnn", linear_history=shortest.frames, epochs=1)
+        )
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("interactions", "punching"),
+        ("interactions", {"a": 1}),
+        ("datasets", [5]),
+        ("datasets", "sbu"),
+        ("training_recordings", [[1]]),
+        ("training_recordings", "k3hi/punching/1"),
+        ("validation_recordings", None),
+    ],
+)
+def test_metadata_evaluate_reads_is_checked_at_load(model, tmp_path, key, value):
+    json_path, _, doc = _saved(model, tmp_path)
+    doc["metadata"][key] = value
+    json_path.write_text(json.dumps(doc))
+    with pytest.raises(
+        ModelFileError, match=f"{json_path}: 'metadata' key '{key}' must be a list of strings"
+    ):
+        load_model(json_path)
+
+
 def test_default_windows_are_the_papers():
     assert default_history("fnn", "punching") == 10
     assert default_history("fnn", "kicking") == 5

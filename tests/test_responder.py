@@ -100,6 +100,77 @@ def test_bad_frames_are_errors(model, frame, match):
         Responder(model).push(frame)
 
 
+def _huge_frame():
+    """Finite but absurd: every joint at 1e308 m and the torso at -1e308 m."""
+    frame = np.full((15, 3), 1e308)
+    frame[HUMAN_INDEX["torso"]] = -1e308
+    return frame
+
+
+def test_a_huge_frame_is_refused_and_leaves_the_state_clean(model, recordings):
+    actor = recordings[1].actor
+    responder = Responder(model)
+    _run(responder, actor[:3])
+    with pytest.raises(InteractionError, match=r"1e\+308 m, beyond the 1000 m"):
+        responder.push(_huge_frame())
+    partial = _huge_frame()
+    partial[0] = np.nan
+    with pytest.raises(InteractionError, match="beyond the 1000 m"):
+        responder.push(partial)
+    assert responder.frames == 3
+    got = _run(responder, actor[3:20])
+    expected = _run(Responder(model), actor[:20])[3:]
+    assert all(np.isfinite(r.features).all() for r in got)
+    np.testing.assert_array_equal([r.features for r in got], [r.features for r in expected])
+
+
+def test_a_huge_first_frame_sets_no_heading(model, recordings):
+    responder = Responder(model)
+    with pytest.raises(InteractionError, match="MAX_POSITION"):
+        responder.push(_huge_frame())
+    first = recordings[1].actor[0]
+    expected = Responder(model).push(first).features
+    np.testing.assert_array_equal(responder.push(first).features, expected)
+
+
+def test_a_non_finite_posture_never_enters_the_state(model, recordings):
+    actor = recordings[1].actor
+    responder = Responder(model)
+    _run(responder, actor[:3])
+    components_t = responder._a_components_t
+    responder._a_components_t = np.full_like(components_t, np.inf)
+    with np.errstate(all="ignore"), pytest.raises(InteractionError, match="non-finite actor"):
+        responder.push(actor[3])
+    responder._a_components_t = components_t
+    got = _run(responder, actor[3:10])
+    expected = _run(Responder(model), actor[:10])[3:]
+    np.testing.assert_array_equal([r.features for r in got], [r.features for r in expected])
+
+
+@pytest.mark.parametrize(
+    ("frame", "match"),
+    [
+        (np.full((15, 3), "0.5"), "real numbers.*dtype <U3"),
+        ([[0.0, 0.0, 0.0]] * 14 + [[0.0, 0.0]], "not a rectangular array"),
+        ({"torso": [0.0, 1.0, 0.0]}, "real numbers.*from dict"),
+        (np.full((15, 3), 1.0 + 1.0j), "real numbers.*complex128"),
+        (np.full((15, 3), None), "real numbers.*object"),
+        (np.ones((15, 3), dtype=bool), "real numbers.*bool"),
+    ],
+    ids=["strings", "ragged", "dict", "complex", "object", "bool"],
+)
+def test_frames_that_are_not_numbers_are_errors(model, frame, match):
+    with pytest.raises(InteractionError, match=match):
+        Responder(model).push(frame)
+
+
+def test_integer_and_list_frames_are_accepted(model, recordings):
+    frame = np.round(recordings[0].actor[0] * 100)
+    expected = Responder(model).push(frame / 1.0).features
+    np.testing.assert_array_equal(Responder(model).push(frame.astype(int)).features, expected)
+    np.testing.assert_array_equal(Responder(model).push(frame.tolist()).features, expected)
+
+
 def test_responses_are_read_only(model, recordings):
     response = Responder(model).push(recordings[0].actor[0])
     with pytest.raises(ValueError):

@@ -84,6 +84,20 @@ def test_real_data_folder(tmp_path, shared_data):
         (["--synthetic", "--interaction", "hugging"], "unknown interaction"),
         (["--synthetic", "--interaction", "pushing"], "synthetic set has"),
         (["--synthetic", "--interaction", "punching", "--hidden", "0"], "hidden must be"),
+        (
+            ["--synthetic", "--interaction", "punching", "--sources", "foo"],
+            "--sources: only for a --data folder",
+        ),
+        (
+            ["--synthetic", "--interaction", "punching", "--datasets", "sbu"],
+            "--datasets: only for a --data folder",
+        ),
+        (["--synthetic", "--interaction", "punching", "--seed", "-1"], "seed must be in"),
+        (["--synthetic", "--interaction", "punching", "--history", "100000"], "history must be"),
+        (
+            ["--synthetic", "--interaction", "punching", "--history", "250"],
+            "must be shorter than the shortest training recording",
+        ),
     ],
 )
 def test_bad_input_is_a_clear_error(tmp_path, capsys, args, message):

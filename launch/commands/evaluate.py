@@ -133,6 +133,16 @@ def _unseen_participants(train: list[Recording], test: list[Recording]) -> dict[
     }
 
 
+def _plots_folder(arg: str) -> pathlib.Path:
+    """The ``--plots`` folder, created before the (slow) evaluation so a bad path fails fast."""
+    out = pathlib.Path(arg)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # FileExistsError: a file is there; NotADirectoryError: below one
+        raise CliError(f"--plots {arg}: cannot create the plots folder: {exc}") from None
+    return out
+
+
 def _write_json(path: pathlib.Path, data: Any) -> None:
     path.write_text(json.dumps(data, indent=2) + "\n")
 
@@ -145,7 +155,6 @@ def _plots(
 ) -> dict[str, str]:
     from interaction import plots
 
-    out.mkdir(parents=True, exist_ok=True)
     novel = max(test, key=lambda r: r.frames)
     main_label, main_model = next(iter(models.items()))
     predictors = {label: ModelPredictor(m) for label, m in models.items()}
@@ -215,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
     if not pathlib.Path(args.data).is_dir():
         raise CliError(f"--data {args.data}: dataset folder does not exist")
     model = _load_model(args.model)
+    plots_folder = _plots_folder(args.plots) if args.plots else None
     train, test = _split(model, args)
     try:
         report = evaluate(model, train, test, linear=_linear_factory(model))
@@ -236,9 +246,12 @@ def run(args: argparse.Namespace) -> int:
             report["compare"] = compare
         report["model"]["name"] = _label(model, args.model)
         report["unseen_participants"] = _unseen_participants(train, test)
-        if args.plots:
-            report["plots"] = _plots(pathlib.Path(args.plots), models, train, test)
-            _write_json(pathlib.Path(args.plots) / "evaluation.json", report)
+        if plots_folder is not None:
+            try:
+                report["plots"] = _plots(plots_folder, models, train, test)
+                _write_json(plots_folder / "evaluation.json", report)
+            except OSError as exc:
+                raise CliError(f"--plots {args.plots}: cannot write the plots: {exc}") from None
     except InteractionError as exc:
         raise CliError(str(exc)) from exc
     if args.json:

@@ -81,6 +81,13 @@ def _recordings(args: argparse.Namespace):
         if args.synthetic:
             from interaction.synthetic import KINDS, sparring_set
 
+            # These pick recordings of a dataset folder; the synthetic set is fixed.
+            ignored = [f"--{n}" for n in ("datasets", "sources") if getattr(args, n)]
+            if ignored:
+                raise CliError(
+                    f"{' and '.join(ignored)}: only for a --data folder (the --synthetic"
+                    " set is fixed)"
+                )
             if interaction not in KINDS:
                 raise CliError(f"the synthetic set has {', '.join(KINDS)}, not {interaction!r}")
             return sparring_set(interaction)
