@@ -58,6 +58,8 @@ def _npz(path, **arrays):
     [
         (["synthetic", "--height", "99"], "height must be in"),
         (["synthetic", "--interaction", "dancing"], "unknown synthetic interaction 'dancing'"),
+        (["synthetic", "--fps", "inf"], "--fps must be a finite number > 0"),
+        (["synthetic", "--fps", "0"], "--fps must be a finite number > 0"),
     ],
 )
 def test_publish_synthetic_with_bad_options(args, words, capsys):

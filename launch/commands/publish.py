@@ -122,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     """Publish FILE; prints what was sent as JSON."""
     positions, fps = load_person(args)
     if args.fps is not None:
+        if not (math.isfinite(args.fps) and args.fps > 0):
+            raise CliError(f"--fps must be a finite number > 0 [Hz], got {args.fps}")
         fps = args.fps
     try:
         faults = FaultPlan(
