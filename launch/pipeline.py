@@ -411,7 +411,15 @@ def stream_live(
             source.close()
         streamer.stop(blend=True)
         try:
-            ended = streamer.join(timeout=settings.blend_duration + 10.0)
+            try:
+                ended = streamer.join(timeout=settings.blend_duration + 10.0)
+            except KeyboardInterrupt as exc:
+                # Asked again during the blend: stop at once, holding the last command
+                # (one velocity step from the one before), and keep what was received.
+                streamer.stop()
+                ended = streamer.join(timeout=2.0)
+                held = f"{interruption(exc)} during the blend to the safe posture: held there"
+                result.interrupted = f"{result.interrupted}; {held}" if result.interrupted else held
         except RobotError as exc:
             telemetry.close()
             raise PipelineError(f"the streamer failed: {exc}") from None

@@ -110,3 +110,46 @@ def test_frames_the_model_rejects_are_saved_marked(offline_run, tmp_path):
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["frames"]["rejected_by_model"] == 3
     assert report["frames"]["rejected_reasons"] == {"FeatureError: a degenerate skeleton": 3}
+
+
+def test_a_second_interrupt_during_the_blend_holds_and_keeps_the_result(tmp_path, monkeypatch):
+    # The real streamer against the simulated NAO: the first interrupt comes while the
+    # input opens, the second while the streamer blends to the safe posture.
+    from robot.mock.server import start_mock_in_thread
+    from robot.session import Session
+    from robot.streamer import Streamer
+
+    original_join = Streamer.join
+    calls = []
+
+    def join_interrupted_once(self, timeout):
+        calls.append(timeout)
+        if len(calls) == 1:
+            raise KeyboardInterrupt("SIGTERM")
+        return original_join(self, timeout)
+
+    monkeypatch.setattr(Streamer, "join", join_interrupted_once)
+
+    def open_source():
+        raise KeyboardInterrupt("SIGINT (Ctrl-C)")
+
+    config = _config(tmp_path).replace("streamer", warmup_s=0.1)
+    mock = start_mock_in_thread()
+    try:
+        with Session(timeout=5.0).connect(mock.url) as session:
+            link = pipeline.RobotLink(session=session, url=mock.url)
+            result, streamer, _, source = pipeline.stream_live(
+                config,
+                link,
+                Neutral(),
+                open_source,
+                tmp_path / "telemetry.msgpack",
+                pipeline.LatencyRecorder(),
+            )
+    finally:
+        mock.stop()
+    assert source is None and streamer.done
+    assert calls[1] <= 2.0  # the second stop does not wait for a blend
+    assert result.interrupted == (
+        "SIGINT (Ctrl-C); SIGTERM during the blend to the safe posture: held there"
+    )
