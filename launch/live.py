@@ -25,6 +25,7 @@ from ik.exceptions import IkError
 from interaction.exceptions import InteractionError
 from interaction.layouts import HUMAN_JOINTS
 from launch.exceptions import LaunchError
+from launch.human_record import HumanRecordWriter
 from launch.report import LatencyRecorder
 from launch.robot_mode import NaoAngleFeatures
 from launch.sources import ReplaySource, ZmqSubscriber
@@ -249,6 +250,8 @@ class LiveLoop:
         corrupt: the safety test's corruption (or ``None``).
         clock: the clock frame arrivals are measured on [s].
         on_handover: called with each frame's arrival time once its target is in the slot.
+        record: where each handled frame is appended as it is handled (answered or not),
+            so that a killed run keeps them (:mod:`launch.human_record`); or ``None``.
     """
 
     def __init__(
@@ -259,8 +262,10 @@ class LiveLoop:
         corrupt: Callable[[np.ndarray], np.ndarray] | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_handover: Callable[[float], None] | None = None,
+        record: HumanRecordWriter | None = None,
     ) -> None:
         self.on_handover = on_handover
+        self.record = record
         self.producer = producer
         self.sink = sink
         self.latency = latency
@@ -283,6 +288,8 @@ class LiveLoop:
             result.human.append(positions)
             result.seqs.append(int(seq))
             result.answered.append(False)
+            if self.record is not None:
+                self.record.write(positions, arrival_s, seq, False)
             return
         if self.corrupt is not None:
             t0 = self.clock()
@@ -302,6 +309,8 @@ class LiveLoop:
         result.seqs.append(int(seq))
         result.answered.append(True)
         result.frames += 1
+        if self.record is not None:  # after the hand-over: off the latency path
+            self.record.write(positions, arrival_s, seq, True)
 
     def run(
         self,

@@ -36,6 +36,7 @@ import numpy as np
 
 from launch.config import LaunchConfig
 from launch.exceptions import PipelineError
+from launch.human_record import HumanRecordError, HumanRecordWriter
 from launch.live import (
     CharacterModeProducer,
     LiveLoop,
@@ -349,6 +350,7 @@ def stream_live(
     estop: Any = None,
     corrupt: Callable[[np.ndarray], np.ndarray] | None = None,
     log: Log = _quiet,
+    human_record_path: Path | None = None,
 ) -> tuple[LiveResult, Any, TimedSink, Any]:
     """Start the streamer on ``link``, warm up, run the live loop until the input ends, stop.
 
@@ -379,16 +381,29 @@ def stream_live(
         telemetry_path, NAMES, settings.rate_hz, settings={"config": str(config.source)}
     )
     try:
+        record = HumanRecordWriter(human_record_path) if human_record_path is not None else None
+    except HumanRecordError as exc:
+        telemetry.close()
+        raise PipelineError(f"the human record cannot be written: {exc}") from None
+    try:
         streamer = Streamer(sink, settings, telemetry=telemetry, estop=estop)
     except RobotError as exc:
         telemetry.close()
+        if record is not None:
+            record.close()
         raise PipelineError(f"the streamer cannot start: {exc}") from None
     streamer.start()
     log(f"streaming at {settings.rate_hz:.1f} Hz; waiting for the human")
     if corrupt is not None and config.safety_test.unknown_joint:
         corrupt.unknown_joint_refusal = _offer_unknown_joint(streamer)
     loop = LiveLoop(
-        producer, streamer, latency, corrupt, clock=time.monotonic, on_handover=sink.handed_over
+        producer,
+        streamer,
+        latency,
+        corrupt,
+        clock=time.monotonic,
+        on_handover=sink.handed_over,
+        record=record,
     )
     source = None
     result = LiveResult()
@@ -409,6 +424,8 @@ def stream_live(
     finally:
         if source is not None:
             source.close()
+        if record is not None:  # the loop is over: every frame it handled is written
+            record.close()
         streamer.stop(blend=True)
         try:
             try:
@@ -485,6 +502,7 @@ def run_launch(
                     estop,
                     corrupt,
                     log,
+                    human_record_path=out / "human_record.msgpack",
                 )
             finally:
                 leave_safe(link, config, log)
@@ -510,6 +528,7 @@ def run_launch(
             rejected=~np.asarray(result.answered),
         )
         report.artefacts["human_input"] = str(out / "human.npz")
+        report.artefacts["human_record"] = str(out / "human_record.msgpack")
     report.artefacts["telemetry"] = str(telemetry_path)
     if link.simulated:
         report.artefacts["robot_record"] = str(out / "robot_record.msgpack")
@@ -532,6 +551,10 @@ def run_launch(
     return report
 
 
+APPEND_ONLY_RECORDS = ("human_record.msgpack", "robot_record.msgpack")
+"""Files of a run that are appended to as it goes (they survive a ``kill -9``)."""
+
+
 def _output_folder(path: str | Path) -> Path:
     """Create the output folder (before training, so a bad one fails fast).
 
@@ -547,6 +570,16 @@ def _output_folder(path: str | Path) -> Path:
         ) from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise PipelineError(f"run.out {str(out)!r}: the output folder is not writable")
+    # A run's files replace the last run's in this folder (telemetry, human.npz and the
+    # report are rewritten); the append-only records must start empty too, or a second
+    # run's record would hold the first run's calls and frames as well.
+    for name in APPEND_ONLY_RECORDS:
+        try:
+            (out / name).unlink(missing_ok=True)
+        except OSError as exc:
+            raise PipelineError(
+                f"run.out {str(out)!r}: cannot replace the last run's {name}: {exc.strerror}"
+            ) from None
     return out
 
 

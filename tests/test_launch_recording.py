@@ -11,7 +11,7 @@ from test_launch_pieces import FixedProducer, InterruptingSource
 
 import launch.pipeline as pipeline
 from launch.config import LaunchConfig
-from launch.live import LiveLoop
+from launch.live import LiveLoop, LiveResult
 from launch.sources import ReplaySource
 from robot.joints import JOINT_NAMES
 
@@ -49,7 +49,7 @@ def offline_run(monkeypatch):
     monkeypatch.setattr(pipeline, "leave_safe", lambda *a: None)
     monkeypatch.setattr(pipeline, "robot_record", lambda link: {})
 
-    def stream_live(config, link, producer, open_source, telemetry_path, latency, *rest):
+    def stream_live(config, link, producer, open_source, telemetry_path, latency, *rest, **kw):
         TelemetryWriter(telemetry_path, JOINT_NAMES, 83.3).close()
         replay = open_source()
         assert isinstance(replay, ReplaySource)
@@ -153,3 +153,63 @@ def test_a_second_interrupt_during_the_blend_holds_and_keeps_the_result(tmp_path
     assert result.interrupted == (
         "SIGINT (Ctrl-C); SIGTERM during the blend to the safe posture: held there"
     )
+
+
+def test_the_human_record_holds_every_handled_frame_as_it_is_handled(tmp_path):
+    from interaction.exceptions import FeatureError
+    from launch.human_record import HumanRecordWriter, read_human_record
+    from launch.report import LatencyRecorder
+
+    class EveryThird(FixedProducer):
+        calls = 0
+
+        def __call__(self, positions, latency):
+            EveryThird.calls += 1
+            if EveryThird.calls % 3 == 0:
+                raise FeatureError("a degenerate skeleton")
+            return super().__call__(positions, latency)
+
+    path = tmp_path / "human_record.msgpack"
+    writer = HumanRecordWriter(path)
+    loop = LiveLoop(EveryThird(), Sink(), LatencyRecorder(), record=writer)
+    result = LiveResult()
+    rng = np.random.default_rng(0)
+    for seq in range(9):
+        frame = rng.normal(size=(15, 3))
+        loop.handle(frame, 100.0 + seq / 30, result, seq)
+        # On disk at once (a kill -9 now would keep it), before any close.
+        assert len(read_human_record(path).positions) == seq + 1
+    writer.close()
+    record = read_human_record(path)
+    np.testing.assert_array_equal(record.positions, np.asarray(result.human))
+    np.testing.assert_array_equal(record.seq, np.arange(9))
+    assert record.answered.tolist() == [True, True, False] * 3
+    np.testing.assert_allclose(record.arrival_s, 100.0 + np.arange(9) / 30)
+
+
+def test_a_cut_or_foreign_human_record_is_read_or_refused_clearly(tmp_path):
+    from launch.human_record import HumanRecordError, HumanRecordWriter, read_human_record
+
+    path = tmp_path / "human_record.msgpack"
+    writer = HumanRecordWriter(path)
+    writer.write(np.zeros((15, 3)), 1.0, 0, True)
+    writer.write(np.ones((15, 3)), 1.1, 1, True)
+    writer.close()
+    data = path.read_bytes()
+    path.write_bytes(data[:-7])  # a write cut by a kill
+    record = read_human_record(path)
+    assert len(record.positions) == 1 and record.truncated_bytes > 0
+    import msgpack
+
+    path.write_bytes(msgpack.packb({"type": "frame", "positions": b"short"}))
+    with pytest.raises(HumanRecordError, match="record 0 is not a"):
+        read_human_record(path)
+    with pytest.raises(HumanRecordError, match="cannot read"):
+        read_human_record(tmp_path / "missing.msgpack")
+
+
+def test_a_new_run_in_the_same_folder_starts_its_records_empty(tmp_path):
+    for name in pipeline.APPEND_ONLY_RECORDS:
+        (tmp_path / name).write_bytes(b"the last run's")
+    assert pipeline._output_folder(tmp_path) == tmp_path
+    assert not any((tmp_path / name).exists() for name in pipeline.APPEND_ONLY_RECORDS)

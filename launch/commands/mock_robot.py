@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--message-timeout", type=float, default=10.0, help="close unfinished messages after [s]"
     )
     parser.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one dies (even by kill -9)",
+    )
+    parser.add_argument(
         "--log-capacity",
         type=int,
         default=100_000,
@@ -95,9 +100,12 @@ def run(args: argparse.Namespace) -> int:
         tmp.write_text(f"{mock.port}\n")
         os.replace(tmp, args.port_file)  # atomic: a reader never sees a partial port
     print(f"mock NAO listening on {mock.url}", flush=True)
+    parent = os.getppid()
     try:
         while not stop.wait(0.1):  # a short poll: SIGTERM must stop the process promptly
-            pass
+            if args.exit_with_parent and os.getppid() != parent:
+                print("mock NAO: the process that started it is gone; stopping", file=sys.stderr)
+                break
     finally:
         mock.stop()
         info = mock.sim.call("MockRobot.getLogInfo", [])

@@ -204,7 +204,8 @@ def spawn_mock_process(
     port_file = temp_dir / "port"
     log_path = (Path(log_dir) if log_dir is not None else temp_dir) / "mock-robot.log"
     cmd = [sys.executable, "-m", "launch.cli", "mock-robot", "--host", host, "--port", "0"]
-    cmd += ["--port-file", str(port_file)]
+    # It belongs to this process: a kill -9 here must not leave it serving forever.
+    cmd += ["--port-file", str(port_file), "--exit-with-parent"]
     if record is not None:
         cmd += ["--record", str(record)]
     cmd += list(extra_args)
