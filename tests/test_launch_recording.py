@@ -21,6 +21,22 @@ class Neutral(FixedProducer):
         return np.zeros(len(JOINT_NAMES))
 
 
+class RejectingEvery(Neutral):
+    """Answers like :class:`Neutral`, but rejects every ``n``-th frame as degenerate."""
+
+    def __init__(self, n):
+        super().__init__()
+        self.n, self.calls = n, 0
+
+    def __call__(self, positions, latency):
+        from interaction.exceptions import FeatureError
+
+        self.calls += 1
+        if self.calls % self.n == 0:
+            raise FeatureError("a degenerate skeleton")
+        return super().__call__(positions, latency)
+
+
 class Sink:
     superseded = 0
 
@@ -91,18 +107,7 @@ def test_an_interrupt_while_reporting_still_writes_the_report(offline_run, tmp_p
 
 
 def test_frames_the_model_rejects_are_saved_marked(offline_run, tmp_path):
-    from interaction.exceptions import FeatureError
-
-    class EveryOther(Neutral):
-        calls = 0
-
-        def __call__(self, positions, latency):
-            EveryOther.calls += 1
-            if EveryOther.calls % 2 == 0:
-                raise FeatureError("a degenerate skeleton")
-            return super().__call__(positions, latency)
-
-    offline_run.producer_factory = EveryOther
+    offline_run.producer_factory = lambda: RejectingEvery(2)
     with pytest.raises(KeyboardInterrupt):
         pipeline.run_launch(_config(tmp_path), log=lambda _: None)
     human = np.load(tmp_path / "human.npz")
@@ -156,22 +161,12 @@ def test_a_second_interrupt_during_the_blend_holds_and_keeps_the_result(tmp_path
 
 
 def test_the_human_record_holds_every_handled_frame_as_it_is_handled(tmp_path):
-    from interaction.exceptions import FeatureError
     from launch.human_record import HumanRecordWriter, read_human_record
     from launch.report import LatencyRecorder
 
-    class EveryThird(FixedProducer):
-        calls = 0
-
-        def __call__(self, positions, latency):
-            EveryThird.calls += 1
-            if EveryThird.calls % 3 == 0:
-                raise FeatureError("a degenerate skeleton")
-            return super().__call__(positions, latency)
-
     path = tmp_path / "human_record.msgpack"
     writer = HumanRecordWriter(path)
-    loop = LiveLoop(EveryThird(), Sink(), LatencyRecorder(), record=writer)
+    loop = LiveLoop(RejectingEvery(3), Sink(), LatencyRecorder(), record=writer)
     result = LiveResult()
     rng = np.random.default_rng(0)
     for seq in range(9):
