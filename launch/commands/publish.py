@@ -60,9 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
-    """The (T, 15, 3) positions [m] and frame rate [Hz] that FILE names, checked against
-    the stream format (:func:`launch.stream_format.coordinate_problem`)."""
+    """The (T, 15, 3) positions [m] and frame rate [Hz] that FILE names (``--fps``
+    overrides the rate), checked against the stream format
+    (:func:`launch.stream_format.coordinate_problem`)."""
     positions, fps = _read_person(args)
+    if args.fps is not None:
+        return _checked(args.file, positions, args.fps, fps_name="--fps")
     return _checked(args.file, positions, fps)
 
 
@@ -105,13 +108,16 @@ def _read_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
     raise CliError(f"{path}: unknown recording type {suffix!r} (.npz, .txt, .mat, .bvh)")
 
 
-def _checked(name: str, positions: np.ndarray, fps: float) -> tuple[np.ndarray, float]:
-    """Refuse what subscribers would count as malformed, before anything is sent."""
+def _checked(
+    name: str, positions: np.ndarray, fps: float, fps_name: str | None = None
+) -> tuple[np.ndarray, float]:
+    """Refuse what subscribers would count as malformed, before anything is sent
+    (``fps_name``: where the rate came from, if not from the file)."""
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 3 or positions.shape[1:] != (15, 3) or len(positions) == 0:
         raise CliError(f"{name}: positions must be (T, 15, 3) with T >= 1, got {positions.shape}")
     if not (math.isfinite(fps) and fps > 0):
-        raise CliError(f"{name}: fps must be a finite number > 0 [Hz], got {fps}")
+        raise CliError(f"{fps_name or name + ': fps'} must be a finite number > 0 [Hz], got {fps}")
     problem = coordinate_problem(positions)
     if problem:
         raise CliError(f"{name}: {problem}")
@@ -121,10 +127,6 @@ def _checked(name: str, positions: np.ndarray, fps: float) -> tuple[np.ndarray, 
 def run(args: argparse.Namespace) -> int:
     """Publish FILE; prints what was sent as JSON."""
     positions, fps = load_person(args)
-    if args.fps is not None:
-        if not (math.isfinite(args.fps) and args.fps > 0):
-            raise CliError(f"--fps must be a finite number > 0 [Hz], got {args.fps}")
-        fps = args.fps
     try:
         faults = FaultPlan(
             drop_every=args.drop_every,

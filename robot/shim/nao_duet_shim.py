@@ -702,12 +702,17 @@ class SafetyNet(object):
 
         Each keyframe is checked for finiteness and position, and against the previous
         keyframe (the last command at time 0) for velocity, exactly (no jitter
-        tolerance: the times are the client's). A coupled joint is checked at each of
-        its keyframes against the independent joint's keyframes, linearly interpolated.
+        tolerance: the times are the client's). A coupled joint is clamped at each of
+        its keyframes against the independent joint's keyframes, linearly interpolated;
+        then the pair is checked along the whole path (:func:`coupled_path_violation`).
 
         Returns:
             the safe angle lists, one per joint; commits the final keyframes as the
             last command, reached at ``now`` + the last time.
+
+        Raises:
+            ShimError: ``SafetyRefused`` if the path leaves a coupled range between
+                keyframes (or any change under the refuse policy).
         """
         table = self.table
         index = table.index
