@@ -19,17 +19,23 @@ import math
 
 import numpy as np
 
-from ik.exceptions import KinematicModelError
-from ik.model import NaoModel
+from ik.exceptions import InvalidAnglesError, KinematicModelError
+from ik.model import NaoModel, as_angle_array
 from ik.vectors import cross, norm
 
 SOLE_LINKS = ("l_sole", "r_sole")
 
 _EDGE_EPS = 1e-12  # [m^2]: cross-product slack for points on a hull edge
+_UNIT_TOLERANCE = 1e-6  # |norm(up) - 1| accepted by com_margin
+_VERTICAL_FORWARD = 1e-6  # sin(angle between torso-forward and up) below which it is vertical
 
 
 def ground_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors spanning the ground plane: torso-forward projected, and left.
+
+    Where torso-forward is (anti)parallel to ``up`` (the torso horizontal: a 90 degree bow
+    or lean back) it has no projection; ``torso-left x up`` is the forward axis there
+    (torso-left is then in the ground plane).
 
     Args:
         up: ``(..., 3)`` upward unit normal of the ground in the torso frame.
@@ -40,7 +46,15 @@ def ground_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.zeros(up.shape)
     x[..., 0] = 1.0
     forward = x - np.sum(x * up, axis=-1, keepdims=True) * up
-    forward /= norm(forward)[..., None]
+    length = norm(forward)
+    vertical = length < _VERTICAL_FORWARD
+    if vertical.any():
+        y = np.zeros(up.shape)
+        y[..., 1] = 1.0
+        instead = cross(y, up)
+        forward = np.where(vertical[..., None], instead, forward)
+        length = np.where(vertical, norm(instead), length)
+    forward /= length[..., None]
     return forward, cross(up, forward)
 
 
@@ -180,12 +194,53 @@ def com_margin(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Balance margin of poses ``q`` ``(..., 26)`` [rad] on the ground with normal ``up``.
 
+    Args:
+        model, polygon: the kinematic model and its support polygon.
+        q: ``(..., 26)`` joint angles in JOINT_NAMES order [rad].
+        up: ``(..., 3)`` upward unit normal of the ground in the torso frame (its batch
+            shape broadcast against ``q``'s).
+
     Returns:
         ``(margin, com)``: margin ``(...,)`` [m] and the centre of mass ``(..., 3)`` in the
         torso frame [m].
+
+    Raises:
+        InvalidAnglesError: ``q`` not finite numbers ``(..., 26)``; ``up`` not finite unit
+            3-vectors, or with a batch shape that does not broadcast against ``q``'s.
     """
+    q = as_angle_array(q, "com_margin q")
+    up = _ground_normal(up, q.shape[:-1])
     rot, pos = model.link_poses(q)
     com = model.com_from_poses(rot, pos)
     forward, left = ground_basis(up)
     com_2d = np.stack([np.sum(com * forward, -1), np.sum(com * left, -1)], axis=-1)
     return polygon.margin(polygon.points(rot, pos, up), com_2d), com
+
+
+def _ground_normal(up: object, batch: tuple[int, ...]) -> np.ndarray:
+    """:func:`com_margin`'s ``up`` as a checked ``(..., 3)`` array of unit vectors."""
+    expected = "com_margin up must be the ground's upward unit normal (..., 3) in the torso frame"
+    try:
+        normal = np.asarray(up, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidAnglesError(f"{expected}, got {up!r}: {exc}") from None
+    if normal.ndim == 0 or normal.shape[-1] != 3:
+        raise InvalidAnglesError(f"{expected}, got shape {normal.shape}")
+    if not np.isfinite(normal).all():
+        raise InvalidAnglesError(f"{expected}, got non-finite values: {normal.tolist()}")
+    length = norm(normal)
+    off = np.abs(length - 1.0) > _UNIT_TOLERANCE
+    if off.any():
+        raise InvalidAnglesError(
+            f"{expected} (norm 1 +- {_UNIT_TOLERANCE:g}), got norm {length[off].flat[0]:.6g}"
+            f" ({np.count_nonzero(off)} of {off.size} normals)"
+        )
+    if normal.ndim > 1 and normal.shape[:-1] != batch:
+        try:
+            np.broadcast_shapes(batch, normal.shape[:-1])
+        except ValueError:
+            raise InvalidAnglesError(
+                f"com_margin up of shape {normal.shape} does not broadcast against q's"
+                f" poses {batch}"
+            ) from None
+    return normal

@@ -63,6 +63,42 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def as_angle_array(angles: object, where: str = "") -> np.ndarray:
+    """``angles`` as a float array ``(..., 26)`` [rad] (no copy when it already is one).
+
+    Args:
+        angles: anything numpy converts to floats, last axis in JOINT_NAMES order.
+        where: what the angles are (``"link_poses q"``), put in front of the message.
+
+    Raises:
+        InvalidAnglesError: not numbers (strings, a ragged nesting), no last axis of 26
+            values, or not finite (the message names the joints).
+    """
+    prefix = f"{where}: " if where else ""
+    try:
+        q = np.asarray(angles, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidAnglesError(
+            f"{prefix}joint angles must be numbers [rad] in an array (..., {N_JOINTS}) in"
+            f" JOINT_NAMES order, got {type(angles).__name__} values numpy cannot read as floats:"
+            f" {exc}"
+        ) from None
+    if q.ndim == 0 or q.shape[-1] != N_JOINTS:
+        raise InvalidAnglesError(
+            f"{prefix}joint angle arrays must end in {N_JOINTS} values in JOINT_NAMES order,"
+            f" got shape {q.shape}"
+        )
+    if not np.isfinite(q).all():
+        raise InvalidAnglesError(f"{prefix}joint angles must be finite; {_not_finite(q)}")
+    return q
+
+
+def _not_finite(q: np.ndarray) -> str:
+    """``"not finite: HeadYaw, ..."`` for a ``(..., 26)`` array (the error path only)."""
+    bad = np.nonzero(~np.isfinite(q).reshape(-1, N_JOINTS).all(0))[0]
+    return "not finite: " + ", ".join(JOINT_NAMES[i] for i in bad)
+
+
 @dataclass(frozen=True)
 class Element:
     """One edge of the tree: a revolute joint or a fixed frame.
@@ -264,27 +300,19 @@ class NaoModel:
         """NAOqi name -> rad mapping (missing joints at 0), or an array, to ``(..., 26)``.
 
         Raises:
-            InvalidAnglesError: unknown names, non-finite values or a wrong shape.
+            InvalidAnglesError: unknown names, values that are not numbers (strings, a
+                ragged nesting), non-finite values or a wrong shape.
         """
-        if isinstance(angles, Mapping):
-            try:
-                q = NAO_V6.to_array(angles, default=0.0)
-            except UnknownJointError as exc:
-                raise InvalidAnglesError(str(exc)) from None
-            except (TypeError, ValueError) as exc:
-                raise InvalidAnglesError(f"joint angles must be numbers in rad: {exc}") from None
-        else:
-            q = np.asarray(angles, dtype=float)
-            if q.ndim == 0 or q.shape[-1] != N_JOINTS:
-                raise InvalidAnglesError(
-                    f"joint angle arrays must end in {N_JOINTS} values in JOINT_NAMES order,"
-                    f" got shape {q.shape}"
-                )
-        if not np.all(np.isfinite(q)):
-            bad = [
-                JOINT_NAMES[i] for i in np.nonzero(~np.isfinite(q).reshape(-1, N_JOINTS).all(0))[0]
-            ]
-            raise InvalidAnglesError(f"joint angles must be finite; not finite: {', '.join(bad)}")
+        if not isinstance(angles, Mapping):
+            return as_angle_array(angles)
+        try:
+            q = NAO_V6.to_array(angles, default=0.0)
+        except UnknownJointError as exc:
+            raise InvalidAnglesError(str(exc)) from None
+        except (TypeError, ValueError) as exc:
+            raise InvalidAnglesError(f"joint angles must be numbers in rad: {exc}") from None
+        if not np.isfinite(q).all():
+            raise InvalidAnglesError(f"joint angles must be finite; {_not_finite(q)}")
         return q
 
     # ------------------------------------------------------------------------- kinematics
@@ -298,8 +326,14 @@ class NaoModel:
         Returns:
             ``(rotation, position)``: shapes ``(..., n_links, 3, 3)`` and ``(..., n_links, 3)``
             [m], links in :attr:`link_names` order.
+
+        Raises:
+            InvalidAnglesError: ``q`` not numbers, not ``(..., 26)`` or not finite.
         """
-        q = np.asarray(q, dtype=float)
+        return self._poses(as_angle_array(q, "link_poses q"))
+
+    def _poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`link_poses` of angles already checked by :func:`as_angle_array`."""
         batch = q.shape[:-1]
         n = len(self.link_names)
         rot = np.empty(batch + (n, 3, 3))
@@ -332,7 +366,7 @@ class NaoModel:
         q = self.angles_to_array(angles)
         if q.shape != (N_JOINTS,):
             raise InvalidAnglesError(f"forward takes one pose (26,), got shape {q.shape}")
-        rot, pos = self.link_poses(q)
+        rot, pos = self._poses(q)
         out = {}
         for i, name in enumerate(self.link_names):
             t = np.eye(4)
@@ -342,9 +376,13 @@ class NaoModel:
         return out
 
     def center_of_mass(self, angles: Mapping[str, float] | np.ndarray) -> np.ndarray:
-        """Whole-body centre of mass in the torso frame [m], shape ``(..., 3)``."""
+        """Whole-body centre of mass in the torso frame [m], shape ``(..., 3)``.
+
+        Raises:
+            InvalidAnglesError: as :meth:`angles_to_array`.
+        """
         q = self.angles_to_array(angles)
-        rot, pos = self.link_poses(q)
+        rot, pos = self._poses(q)
         return self.com_from_poses(rot, pos)
 
     def com_from_poses(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -371,24 +409,29 @@ class NaoModel:
 
         Raises:
             UnknownLinkError: ``link`` is not in the model.
+            InvalidAnglesError: bad ``angles`` (as :meth:`angles_to_array`), or a
+                ``point_in_link`` that is not 3 finite numbers.
         """
         li = self.link_index(link)
         q = self.angles_to_array(angles)
-        rot, pos = self.link_poses(q)
+        offset = None if point_in_link is None else _point_in_link(point_in_link, link)
+        rot, pos = self._poses(q)
         point = pos[..., li, :]
-        if point_in_link is not None:
-            point = point + np.einsum(
-                "...ij,j->...i", rot[..., li, :, :], np.asarray(point_in_link)
-            )
+        if offset is not None:
+            point = point + np.einsum("...ij,j->...i", rot[..., li, :, :], offset)
         z, p = self._joint_axes_positions(rot, pos)
         z = z * self._ancestor[li][:, None]
         lin = np.cross(z, point[..., None, :] - p)
         return np.concatenate([self._scatter(lin), self._scatter(z)], axis=-2)
 
     def com_jacobian(self, angles: Mapping[str, float] | np.ndarray) -> np.ndarray:
-        """Jacobian of the whole-body centre of mass, ``(..., 3, 26)`` [m/rad]."""
+        """Jacobian of the whole-body centre of mass, ``(..., 3, 26)`` [m/rad].
+
+        Raises:
+            InvalidAnglesError: as :meth:`angles_to_array`.
+        """
         q = self.angles_to_array(angles)
-        rot, pos = self.link_poses(q)
+        rot, pos = self._poses(q)
         points = np.einsum("...lij,lj->...li", rot, self._com) + pos
         weights = self._mass / self.total_mass
         # Joint e moves the mass of every link below it: sum_l w_l (z_e x (p_l - p_e)).
@@ -409,3 +452,17 @@ class NaoModel:
     def _scatter(self, per_element: np.ndarray) -> np.ndarray:
         """Per-element columns ``(..., elements, 3)`` -> ``(..., 3, 26)`` by driving joint."""
         return np.einsum("...ei,ej->...ij", per_element, self._scatter_matrix)
+
+
+def _point_in_link(point: object, link: str) -> np.ndarray:
+    """:meth:`NaoModel.jacobian`'s ``point_in_link`` as a checked ``(3,)`` array [m]."""
+    expected = f"point_in_link must be 3 finite numbers [m] in the {link!r} frame"
+    try:
+        p = np.asarray(point, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidAnglesError(f"{expected}, got {point!r}: {exc}") from None
+    if p.shape != (3,):
+        raise InvalidAnglesError(f"{expected}, got shape {p.shape}: {point!r}")
+    if not np.isfinite(p).all():
+        raise InvalidAnglesError(f"{expected}, got {p.tolist()}")
+    return p

@@ -11,7 +11,9 @@ tolerance is not reached, :class:`~ik.exceptions.NoSolutionFound` carries the be
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping, Sequence
+from numbers import Real
 
 import numpy as np
 
@@ -30,12 +32,34 @@ def clip_to_limits(q: np.ndarray) -> np.ndarray:
     """Project joint angles ``(..., 26)`` [rad] into NAO's limits.
 
     Position limits first, then each coupled table (the dependent joint's range at the
-    independent joint's clipped angle), then ``RHipYawPitch = LHipYawPitch``.
+    independent joint's clipped angle), then ``RHipYawPitch = LHipYawPitch``. An infinite
+    angle lands on its limit; NaN has no place in the limits and is refused.
 
     Returns:
         A new array, within every limit of :data:`robot.joints.NAO_V6`.
+
+    Raises:
+        InvalidAnglesError: ``q`` not numbers, not ``(..., 26)``, or NaN anywhere.
     """
-    out = np.clip(np.asarray(q, dtype=float), NAO_V6.lower, NAO_V6.upper)
+    try:
+        q = np.asarray(q, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidAnglesError(
+            f"clip_to_limits q: joint angles must be numbers [rad] in an array (..., {N_JOINTS}),"
+            f" got {type(q).__name__} values numpy cannot read as floats: {exc}"
+        ) from None
+    if q.ndim == 0 or q.shape[-1] != N_JOINTS:
+        raise InvalidAnglesError(
+            f"clip_to_limits q: joint angle arrays must end in {N_JOINTS} values in JOINT_NAMES"
+            f" order, got shape {q.shape}"
+        )
+    if np.isnan(q).any():
+        bad = np.nonzero(np.isnan(q).reshape(-1, N_JOINTS).any(0))[0]
+        raise InvalidAnglesError(
+            "clip_to_limits q: NaN cannot be projected into the limits; NaN in: "
+            + ", ".join(JOINT_NAMES[i] for i in bad)
+        )
+    out = np.clip(q, NAO_V6.lower, NAO_V6.upper)
     for independent, dependent, table in _COUPLED:
         lo, hi = table.bounds(out[..., independent])
         out[..., dependent] = np.clip(out[..., dependent], lo, hi)
@@ -103,23 +127,42 @@ def solve_positions(
         ``(26,)`` pose in JOINT_NAMES order [rad], within every limit.
 
     Raises:
-        InvalidAnglesError: non-finite targets or initial pose, unknown joints.
+        InvalidAnglesError: targets that are not finite 3-vectors, a bad initial pose,
+            unknown joints, or a tolerance, damping, max_iterations or restarts of the
+            wrong type or range.
         UnknownLinkError: a target link that is not in the model.
         NoSolutionFound: tolerance not met; ``.best`` is the closest in-limit pose found.
     """
     if not targets:
         raise InvalidAnglesError("solve_positions needs at least one target link")
+    for name, value, is_integer in (
+        ("tolerance", tolerance, False),
+        ("damping", damping, False),
+        ("max_iterations", max_iterations, True),
+        ("restarts", restarts, True),
+    ):
+        if not (_is_integer(value) if is_integer else _is_real(value)):
+            expected = "an integer" if is_integer else "a real number [m]"
+            raise InvalidAnglesError(
+                f"solve_positions {name} must be {expected}, got {value!r} ({type(value).__name__})"
+            )
     if not (tolerance > 0 and damping > 0 and max_iterations >= 1 and restarts >= 0):
         raise InvalidAnglesError(
             f"tolerance [m] and damping [m] must be > 0, max_iterations >= 1 and restarts >= 0,"
             f" got {tolerance}, {damping}, {max_iterations}, {restarts}"
         )
     links = list(targets)
-    goal = np.array([np.asarray(targets[name], dtype=float) for name in links])
-    if goal.shape != (len(links), 3) or not np.all(np.isfinite(goal)):
-        raise InvalidAnglesError(f"targets must be finite 3-vectors [m], got {goal.tolist()}")
+    goal = np.empty((len(links), 3))
+    for i, name in enumerate(links):
+        goal[i] = _target(name, targets[name])
     indices = [model.link_index(name) for name in links]
-    q = np.zeros(N_JOINTS) if initial is None else model.angles_to_array(initial)
+    if initial is None:
+        q = np.zeros(N_JOINTS)
+    else:
+        try:
+            q = model.angles_to_array(initial)
+        except InvalidAnglesError as exc:
+            raise InvalidAnglesError(f"solve_positions initial: {exc}") from None
     if q.shape != (N_JOINTS,):
         raise InvalidAnglesError(f"initial pose must have shape (26,), got {q.shape}")
     q = clip_to_limits(q)
@@ -159,6 +202,36 @@ def solve_positions(
     )
 
 
+def _is_integer(value: object) -> bool:
+    """True for what ``range`` takes: ``int``, numpy integers, 0-d integer arrays."""
+    try:
+        operator.index(value)
+    except TypeError:
+        return False
+    return True
+
+
+def _is_real(value: object) -> bool:
+    """True for real numbers: ``int``, ``float``, numpy scalars, 0-d numeric arrays."""
+    if isinstance(value, np.ndarray):
+        return value.shape == () and value.dtype.kind in "biuf"
+    return isinstance(value, Real)
+
+
+def _target(name: object, value: object) -> np.ndarray:
+    """One ``solve_positions`` target as a checked ``(3,)`` array [m]."""
+    expected = f"targets must be finite 3-vectors [m]; target of {name!r}"
+    try:
+        target = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidAnglesError(f"{expected} is not numbers: {value!r} ({exc})") from None
+    if target.shape != (3,):
+        raise InvalidAnglesError(f"{expected} has shape {target.shape}: {value!r}")
+    if not np.isfinite(target).all():
+        raise InvalidAnglesError(f"{expected} is not finite: {target.tolist()}")
+    return target
+
+
 def _descend(model, q, goal, indices, links, free, tolerance, damping, max_iterations):
     """DLS iterations from ``q``; returns the best pose and its worst target error [m]."""
     best, best_error = q, np.inf
@@ -179,6 +252,8 @@ def _descend(model, q, goal, indices, links, free, tolerance, damping, max_itera
         if not np.any(active):
             break
         dq = damped_least_squares_step(jac * active, step_error, damping)
+        if np.isnan(dq).any():  # an error too large for floats (inf - inf): no step left
+            break
         dq[_SLAVE] = dq[_MASTER]
         q = clip_to_limits(q + dq)
     _, pos = model.link_poses(q)
