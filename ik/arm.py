@@ -19,13 +19,29 @@ Vector = tuple[float, float, float]
 STRAIGHT_ELBOW_SIN = 0.25  # below this |sin(ElbowRoll)| ElbowYaw is ill-defined
 RESEED_ERROR_M = 0.02  # gripper further than this from its aim: try the seeds
 RESEED_ITERATIONS = 6
+# Continuity across a sequence (``solve(previous=...)``): a closed form that moves a joint
+# further than this from the last frame's pose is a jump to another branch of the
+# solutions (a wrap of the angles at the back of the shoulder or elbow), and the pose
+# continued from the last frame is tried too [rad] (0.5 rad in one 30 Hz frame is 15 rad/s,
+# about twice NAO's fastest joint).
+JUMP_RAD = 0.5
+# The poses tried are scored by the gripper's distance from its aim, plus ELBOW_WEIGHT
+# times the elbow's from the human's, plus JUMP_COST for every radian a joint would move
+# beyond JUMP_RAD from the last frame: a jump to another branch must buy a hand that much
+# nearer its aim (a full-range 4.1 rad turn: 73 mm). Measured on every SBU and K3HI
+# skeleton (34,768 frame pairs): pairs with a joint jump over 1.5 rad fall from 743 to
+# 169, the gripper's mean error from 3.9 to 3.7 mm, while the elbow's grows from 12.1
+# to 13.8 mm (a continued pose keeps the hand, not always the elbow's swivel).
+ELBOW_WEIGHT = 0.25
+JUMP_COST_M_PER_RAD = 0.02
 
 
 def _cross(a: Sequence[float], b: Sequence[float]) -> Vector:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _unit(v: Sequence[float]) -> Vector:
+def unit(v: Sequence[float]) -> Vector:
+    """``v`` scaled to length 1."""
     n = math.hypot(*v)
     return (v[0] / n, v[1] / n, v[2] / n)
 
@@ -36,6 +52,23 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _in_range(angle: float, lo: float, hi: float, previous: float | None) -> float:
+    """``angle`` (any turn) as the angle in ``[lo, hi]`` that points the same way, if
+    there is one (the range is narrower than a turn); otherwise the limit nearer
+    ``previous`` (``None``: the nearer way round), so a sequence whose angle passes
+    through the unreachable gap stays on the side it came from."""
+    a = lo + (angle - lo) % (2 * math.pi)
+    if a <= hi:
+        return a
+    if previous is None:  # nearer way round: past hi by a - hi, or short of lo
+        return hi if a - hi <= lo + 2 * math.pi - a else lo
+    return hi if abs(previous - hi) <= abs(previous - lo) else lo
+
+
+def _furthest(a: Sequence[float], b: Sequence[float]) -> float:
+    return max(abs(x - y) for x, y in zip(a, b, strict=True))
 
 
 @dataclass(frozen=True)
@@ -124,11 +157,33 @@ class ArmSolver:
         ]
         return hand, columns
 
-    def closed_form(self, upper_dir: Vector, fore_dir: Vector) -> list[float]:
-        """Angles [rad] putting NAO's upper arm and forearm along the unit directions."""
+    def elbow_error(self, q: Sequence[float], upper_dir: Vector) -> float:
+        """Distance [m] of NAO's elbow (the ElbowYaw joint) for the angles ``q`` [rad] from
+        where the human's upper arm (unit direction ``upper_dir``) would put it."""
+        cp, sp = math.cos(q[0]), math.sin(q[0])
+        cr, sr = math.cos(q[1]), math.sin(q[1])
+        ux, uy, _ = self.g.upper
+        n = math.hypot(ux, uy)
+        elbow = (cp * cr * ux - cp * sr * uy, sr * ux + cr * uy, -sp * cr * ux + sp * sr * uy)
+        return math.dist(elbow, (upper_dir[0] * n, upper_dir[1] * n, upper_dir[2] * n))
+
+    def closed_form(
+        self, upper_dir: Vector, fore_dir: Vector, previous: Sequence[float] | None = None
+    ) -> list[float]:
+        """Angles [rad] putting NAO's upper arm and forearm along the unit directions.
+
+        ``previous`` (the last frame's angles [rad]) decides the side where a direction
+        NAO cannot reach leaves ShoulderPitch or ElbowYaw at a limit: both limits are
+        equally far from it, and the nearer one to the last frame keeps the arm still.
+        """
         g = self.g
         d, f = upper_dir, fore_dir
-        pitch = _clip(math.atan2(-d[2], d[0]), g.lower[0], g.upper_limit[0])
+        pitch = _in_range(
+            math.atan2(-d[2], d[0]),
+            g.lower[0],
+            g.upper_limit[0],
+            None if previous is None else previous[0],
+        )
         roll = math.asin(_clip(d[1], -1.0, 1.0)) - self._upper_offset
         roll = _clip(roll, g.lower[1], g.upper_limit[1])
         cp, sp, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
@@ -138,19 +193,26 @@ class ArmSolver:
         fz = sp * f[0] + cp * f[2]
         a, c = self._fore_dir
         elbow_roll = g.elbow_sign * math.acos(_clip(fx / a, -1.0, 1.0))
-        elbow_yaw = math.atan2(fz, fy) - math.atan2(c, a * math.sin(elbow_roll))
+        elbow_yaw = _in_range(
+            math.atan2(fz, fy) - math.atan2(c, a * math.sin(elbow_roll)),
+            g.lower[2],
+            g.upper_limit[2],
+            None if previous is None else previous[2],
+        )
         # Near a straight elbow the yaw is ill-defined: fade it to the rest value.
         weight = min(abs(math.sin(elbow_roll)) / STRAIGHT_ELBOW_SIN, 1.0)
-        elbow_yaw = g.rest_yaw + weight * _wrap(elbow_yaw - g.rest_yaw)
+        elbow_yaw = g.rest_yaw + weight * (elbow_yaw - g.rest_yaw)
         q = [pitch, roll, elbow_yaw, elbow_roll]
         return [_clip(q[i], g.lower[i], g.upper_limit[i]) for i in range(4)]
 
     def refine(self, q: list[float], target: Vector, iterations: int) -> tuple[list[float], float]:
-        """DLS steps moving the gripper to ``target`` [m]; returns the pose and its error."""
+        """DLS steps moving the gripper to ``target`` [m]; returns the best pose they
+        reached and its error (a step that meets a joint limit can make things worse)."""
         g = self.g
         hand, cols = self.forward(q)
         e = (target[0] - hand[0], target[1] - hand[1], target[2] - hand[2])
         error = math.hypot(*e)
+        best = (q, error)
         for _ in range(iterations):
             if error <= self.tolerance:
                 break
@@ -168,7 +230,9 @@ class ArmSolver:
             hand, cols = self.forward(q)
             e = (target[0] - hand[0], target[1] - hand[1], target[2] - hand[2])
             error = math.hypot(*e)
-        return q, error
+            if error < best[1]:
+                best = (q, error)
+        return best
 
     def _step(self, cols: list[Vector], e: Vector, free: Sequence[bool]) -> list[float]:
         """``J^T (J J^T + lambda^2 I)^-1 e`` over the free columns."""
@@ -194,12 +258,25 @@ class ArmSolver:
         x2 = (i02 * e[0] + i12 * e[1] + i22 * e[2]) / det
         return [col[0] * x0 + col[1] * x1 + col[2] * x2 for col in (a, b, c, d)]
 
-    def solve(self, upper_human: Vector, fore_human: Vector) -> tuple[list[float], float]:
+    def solve(
+        self,
+        upper_human: Vector,
+        fore_human: Vector,
+        previous: Sequence[float] | None = None,
+    ) -> tuple[list[float], float]:
         """Arm angles for one human arm.
 
         Args:
             upper_human: human shoulder -> elbow in NAO's torso frame (any scale).
             fore_human: human elbow -> hand in the same frame and scale.
+            previous: this arm's angles [rad] in the frame before, for a sequence. A
+                human arm can be copied by poses far apart (the shoulder or elbow turned
+                the other way round), and a solve of each frame alone can switch between
+                them from one frame to the next while the hand barely moves. With
+                ``previous`` the closed form stays on its side, a pose continued from
+                ``previous`` is tried where the closed form still jumps (``JUMP_RAD``),
+                and the pose kept is the one with the least gripper error, elbow error
+                (``ELBOW_WEIGHT``) and jump (``JUMP_COST_M_PER_RAD``) together.
 
         Returns:
             ``(angles, error)``: the 4 angles [rad] within the limits and the gripper's
@@ -207,7 +284,8 @@ class ArmSolver:
             vector scaled by the ratio of arm lengths).
         """
         g = self.g
-        q = self.closed_form(_unit(upper_human), _unit(fore_human))
+        upper_dir, fore_dir = unit(upper_human), unit(fore_human)
+        q = self.closed_form(upper_dir, fore_dir, previous)
         human_length = math.hypot(*upper_human) + math.hypot(*fore_human)
         scale = self.length / human_length
         reach = [(upper_human[i] + fore_human[i]) * scale for i in range(3)]
@@ -217,14 +295,26 @@ class ArmSolver:
         distance = math.hypot(*reach)
         stretch = _clip(distance, g.reach[0], g.reach[1]) / distance
         aim = tuple(g.shoulder[i] + reach[i] * stretch for i in range(3))
-        q, error = self.refine(q, aim, self.iterations)
+        tried = [self.refine(q, aim, self.iterations)]
+        if previous is not None and _furthest(tried[0][0], previous) > JUMP_RAD:
+            start = [_clip(previous[i], g.lower[i], g.upper_limit[i]) for i in range(4)]
+            tried.append(self.refine(start, aim, self.iterations))
         # A closed form that starts in a corner of the limits (a human arm NAO cannot copy,
         # e.g. the elbow far behind the back) gets restarts from neutral seeds.
         for seed in g.seeds:
-            if error <= RESEED_ERROR_M:
+            if min(error for _, error in tried) <= RESEED_ERROR_M:
                 break
-            q_seed, error_seed = self.refine(list(seed), aim, RESEED_ITERATIONS)
-            if error_seed < error:
-                q, error = q_seed, error_seed
+            tried.append(self.refine(list(seed), aim, RESEED_ITERATIONS))
+        if previous is None:
+            q = min(tried, key=lambda pose: pose[1])[0]  # the first of equals: closed form
+        else:
+            q = min(
+                tried,
+                key=lambda pose: (
+                    pose[1]
+                    + ELBOW_WEIGHT * self.elbow_error(pose[0], upper_dir)
+                    + JUMP_COST_M_PER_RAD * max(_furthest(pose[0], previous) - JUMP_RAD, 0.0)
+                ),
+            )[0]
         hand, _ = self.forward(q)
         return q, math.dist(hand, target)

@@ -54,13 +54,18 @@ point backwards; swap the labels before retargeting such data.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from ik.arm import ArmGeometry, ArmSolver
 from ik.balance import SupportPolygon, ground_basis
-from ik.exceptions import BalanceError, InvalidSkeletonError, KinematicModelError
+from ik.exceptions import (
+    BalanceError,
+    InvalidAnglesError,
+    InvalidSkeletonError,
+    KinematicModelError,
+)
 from ik.model import N_JOINTS, NaoModel
 from ik.solve import clip_to_limits
 from ik.vectors import norm, normalize
@@ -146,12 +151,15 @@ class RetargetConfig:
     arm_margin: float = 0.02
 
     def __post_init__(self) -> None:
+        problems = self._type_problems()
+        if problems:
+            raise KinematicModelError("invalid RetargetConfig: " + ", ".join(problems))
         checks = {
             "margin": 0.0 <= self.margin < 0.04,
             "max_tilt": 0.0 <= self.max_tilt <= 0.5,
-            "hand_tolerance": self.hand_tolerance > 0,
+            "hand_tolerance": 0 < self.hand_tolerance < math.inf,
             "refine_iterations": self.refine_iterations >= 0,
-            "damping": self.damping > 0,
+            "damping": 0 < self.damping < math.inf,
             "balance_iterations": self.balance_iterations >= 1,
             "leg_height_range": 0.12
             <= self.leg_height_range[0]
@@ -169,6 +177,29 @@ class RetargetConfig:
                 " max_tilt in [0, 0.5] rad, leg_height_range within [0.12, 0.2029) m,"
                 " hand_opening in [0, 1], arm_margin in [0, 0.2] rad)"
             )
+
+    def _type_problems(self) -> list[str]:
+        """Fields of the wrong kind: counts must be ints, ranges pairs of numbers, the
+        rest real numbers (bools are neither)."""
+
+        def real(v: object) -> bool:
+            return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+        problems = []
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_iterations"):
+                ok = isinstance(value, int) and not isinstance(value, bool)
+                kind = "an int"
+            elif f.name.endswith("_range"):
+                ok = isinstance(value, tuple | list) and len(value) == 2 and all(map(real, value))
+                kind = "a pair of finite numbers [m]"
+            else:
+                ok = real(value)
+                kind = "a finite number"
+            if not ok:
+                problems.append(f"{f.name}={value!r} must be {kind}")
+        return problems
 
 
 @dataclass(frozen=True)
@@ -473,18 +504,24 @@ class Retargeter:
 
     # ----------------------------------------------------------------------------- arms
 
-    def _arms(self, upper: list, fore: list) -> tuple[np.ndarray, np.ndarray]:
-        """Arm angles ``(T, 2, 4)`` [rad] and gripper errors ``(T, 2)`` [m] of every frame.
+    def _arms(
+        self, upper: list, fore: list, previous: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Arm angles ``(T, 2, 4)`` [rad] and gripper errors ``(T, 2)`` [m] of every frame,
+        each frame solved in continuation of the one before (see :meth:`ArmSolver.solve`).
 
         Args:
             upper, fore: per frame and arm, the human's shoulder -> elbow and elbow -> hand
                 vectors in the body frame (from :meth:`_human_in_body`).
+            previous: ``(2, 4)`` arm angles of the frame before the first [rad], or None.
         """
         q = np.empty((len(upper), 2, 4))
         error = np.empty((len(upper), 2))
+        last = [None, None] if previous is None else previous.tolist()
         for t, (upper_t, fore_t) in enumerate(zip(upper, fore, strict=True)):
             for side, solver in enumerate(self._arm_solvers):
-                q[t, side], error[t, side] = solver.solve(upper_t[side], fore_t[side])
+                pose, error[t, side] = solver.solve(upper_t[side], fore_t[side], last[side])
+                q[t, side] = last[side] = pose
         return q, error
 
     def _legs(
@@ -549,12 +586,21 @@ class Retargeter:
 
     # ---------------------------------------------------------------------------- public
 
-    def retarget(self, positions: np.ndarray) -> RetargetResult:
+    def retarget(self, positions: np.ndarray, previous: np.ndarray | None = None) -> RetargetResult:
         """Retarget human joint positions to balanced, in-limit NAO poses.
+
+        ``(T, 15, 3)`` is a sequence, solved frame by frame, each in continuation of the
+        one before: a human arm can be copied by NAO arm poses far apart (the shoulder or
+        elbow turned the other way round), and the arms keep to the one they have unless
+        another copies the arm clearly better (:meth:`ik.arm.ArmSolver.solve`). To
+        retarget unrelated skeletons, call it once for each.
 
         Args:
             positions: ``(15, 3)`` or ``(T, 15, 3)`` in HUMAN_JOINTS order [m], world
                 frame with +y up.
+            previous: ``(26,)`` NAO angles [rad] of the frame before ``positions``' first,
+                to continue from (a live stream retargeted one frame at a time passes the
+                last result's ``angles[-1]``).
 
         Returns:
             The poses and per-frame margins (rows for each frame; a single frame gives
@@ -562,16 +608,35 @@ class Retargeter:
 
         Raises:
             InvalidSkeletonError: wrong shape, non-finite values, degenerate bones.
+            InvalidAnglesError: ``previous`` is not 26 finite angles.
             BalanceError: a frame that no in-limit leg adjustment balances.
         """
         p = self._validate(positions)
+        last_arms = None if previous is None else self._previous_arms(previous)
         n = len(p)
         upper, fore, head_pitch, up, _, offset, ground = self._human_in_body(p)
         q = np.zeros((n, N_JOINTS))
-        q[:, _ARM_INDEX], hand_error = self._arms(upper, fore)
+        q[:, _ARM_INDEX], hand_error = self._arms(upper, fore, last_arms)
         q[:, _HEAD_PITCH] = head_pitch
         q[:, _HANDS] = self.config.hand_opening
         return self._balanced(q, offset, ground, up, hand_error)
+
+    @staticmethod
+    def _previous_arms(previous: np.ndarray) -> np.ndarray:
+        """The ``(2, 4)`` arm angles [rad] of ``previous`` (26 NAO angles), checked."""
+        try:
+            q = np.asarray(previous, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidAnglesError(
+                f"retarget: previous must be 26 NAO angles [rad], got {type(previous).__name__}"
+            ) from None
+        if q.shape != (N_JOINTS,) or not np.isfinite(q).all():
+            problem = "non-finite values" if q.shape == (N_JOINTS,) else f"shape {q.shape}"
+            raise InvalidAnglesError(
+                f"retarget: previous must be {N_JOINTS} finite NAO angles [rad] in"
+                f" JOINT_NAMES order, got {problem}"
+            )
+        return q[_ARM_INDEX]
 
     def rebalance(self, angles: np.ndarray) -> RetargetResult:
         """Re-solve the legs of NAO postures so that both feet are flat and it balances.
@@ -593,14 +658,20 @@ class Retargeter:
             The balanced postures (``hand_error`` is 0: there is no hand target).
 
         Raises:
-            KinematicModelError: wrong shape or non-finite angles.
+            InvalidAnglesError: not numbers, wrong shape or non-finite angles.
             BalanceError: a posture that no in-limit leg adjustment balances.
         """
-        q = np.array(angles, dtype=float)
+        try:
+            q = np.array(angles, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidAnglesError(
+                "rebalance takes NAO angles (26,) or (T, 26) [rad], got"
+                f" {type(angles).__name__} that is not an array of numbers"
+            ) from None
         if q.shape[-1:] != (N_JOINTS,) or q.ndim not in (1, 2) or q.size == 0:
-            raise KinematicModelError(f"rebalance takes NAO angles (26,) or (T, 26), got {q.shape}")
+            raise InvalidAnglesError(f"rebalance takes NAO angles (26,) or (T, 26), got {q.shape}")
         if not np.isfinite(q).all():
-            raise KinematicModelError("rebalance: non-finite NAO angles")
+            raise InvalidAnglesError("rebalance: non-finite NAO angles")
         q = clip_to_limits(q.reshape(-1, N_JOINTS))
         # Arms inside arm_margin, as retarget() solves them (no arm limit is coupled).
         q[:, _ARM_INDEX] = np.clip(q[:, _ARM_INDEX], self._arm_lower, self._arm_upper)
@@ -727,7 +798,10 @@ class Retargeter:
             com_2d = np.einsum("ti,tci->tc", com_t, basis_t)
             margin_t = polygon.margin(pts, com_2d)
             margin[todo], com[todo], flat[todo] = margin_t, com_t, flat_t
-            short = (margin_t < cfg.margin) & flat_t
+            # Shifting starts at the aim, not at the required margin: the shift needed
+            # is then zero where shifting starts, so a pose leaning a little further
+            # moves the feet a little (from the required margin it jumped ~10 mm).
+            short = (margin_t < cfg.margin + _BALANCE_AIM_M) & flat_t
             if iteration == cfg.balance_iterations or not short.any():
                 break
             need = polygon.required_shift(pts[short], com_2d[short], cfg.margin + _BALANCE_AIM_M)

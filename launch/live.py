@@ -90,27 +90,38 @@ class RobotModeProducer:
 
 
 class CharacterModeProducer:
-    """Character mode: the response is a human skeleton, retargeted to NAO per frame."""
+    """Character mode: the response is a human skeleton, retargeted to NAO per frame.
+
+    ``retarget_one(skeleton, previous)`` gets the last frame's NAO angles (None after a
+    reset), so the arms continue from the pose they have (``ik.Retargeter.retarget``).
+    """
 
     def __init__(
-        self, responder: Any, retarget_one: Callable[[np.ndarray], np.ndarray], model: Any
+        self,
+        responder: Any,
+        retarget_one: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
+        model: Any,
     ) -> None:
         self._responder = responder
         self._retarget_one = retarget_one
-        self._neutral = retarget_one(model.reactor_features.decode(_mean_features(model))[0])
+        self._last: np.ndarray | None = None
+        skeleton = model.reactor_features.decode(_mean_features(model))[0]
+        self._neutral = retarget_one(skeleton, None)
 
     def __call__(self, positions: np.ndarray, latency: LatencyRecorder) -> np.ndarray:
         t0 = time.perf_counter()
         response = self._responder.push(positions)
         t1 = time.perf_counter()
-        angles = self._retarget_one(np.asarray(response.skeleton))
+        angles = self._retarget_one(np.asarray(response.skeleton), self._last)
         t2 = time.perf_counter()
         latency.add("respond", t1 - t0)
         latency.add("retarget", t2 - t1)
+        self._last = angles
         return angles
 
     def reset(self) -> None:
         self._responder.reset()
+        self._last = None
 
     def neutral(self) -> np.ndarray:
         return self._neutral.copy()

@@ -256,8 +256,8 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
             log(f"character mode: training the {config.model.kind} on human skeletons")
             model = fit_interaction_model(data.training, cfg)
 
-            def retarget_one(skeleton: np.ndarray) -> np.ndarray:
-                return retargeter.retarget(skeleton).angles[0]
+            def retarget_one(skeleton: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+                return retargeter.retarget(skeleton, previous).angles[0]
 
             def factory() -> Producer:
                 return CharacterModeProducer(_responder(model), retarget_one, model)

@@ -10,8 +10,10 @@ import pytest
 
 from ik import (
     InvalidAnglesError,
+    KinematicModelError,
     NaoModel,
     NoSolutionFound,
+    RetargetConfig,
     SupportPolygon,
     clip_to_limits,
     com_margin,
@@ -248,3 +250,18 @@ def test_com_margin_is_unchanged_for_valid_input():
     assert float(margin) == float(POLYGON.margin(POLYGON.points(rot, pos, up), com_2d))
     assert margin > 0.02
 
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"margin": "0.01"}, "margin='0.01' must be a finite number"),
+        ({"leg_height_range": (0.15,)}, r"leg_height_range=\(0.15,\) must be a pair"),
+        ({"refine_iterations": 2.5}, "refine_iterations=2.5 must be an int"),
+        ({"balance_iterations": True}, "balance_iterations=True must be an int"),
+        ({"hand_tolerance": float("nan")}, "hand_tolerance=nan must be a finite number"),
+        ({"damping": float("inf")}, "damping=inf must be a finite number"),
+    ],
+)
+def test_retarget_config_refuses_values_of_the_wrong_kind(settings, message):
+    with pytest.raises(KinematicModelError, match=message):
+        RetargetConfig(**settings)

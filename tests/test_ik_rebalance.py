@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ik import BalanceError, IkError, KinematicModelError, NaoModel, Retargeter, within_limits
+from ik import BalanceError, IkError, InvalidAnglesError, NaoModel, Retargeter, within_limits
 from ik.balance import SupportPolygon, com_margin
 from ik.solve import clip_to_limits
 from launch.live import RobotModeProducer
@@ -108,13 +108,17 @@ def test_any_in_range_posture_gives_balanced_flat_feet_or_a_clear_error(seed):
 
 
 def test_bad_postures_raise_clear_errors():
-    with pytest.raises(KinematicModelError, match=r"\(26,\) or \(T, 26\), got \(25,\)"):
+    with pytest.raises(InvalidAnglesError, match=r"\(26,\) or \(T, 26\), got \(25,\)"):
         RETARGETER.rebalance(np.zeros(25))
     bad = NAO_V6.posture("StandInit").copy()
     bad[3] = np.nan
-    with pytest.raises(KinematicModelError, match="non-finite"):
+    with pytest.raises(InvalidAnglesError, match="non-finite"):
         RETARGETER.rebalance(bad)
-    assert issubclass(KinematicModelError, IkError)
+    with pytest.raises(InvalidAnglesError, match="str that is not an array of numbers"):
+        RETARGETER.rebalance("StandInit")
+    with pytest.raises(InvalidAnglesError, match="list that is not an array of numbers"):
+        RETARGETER.rebalance([[0.0] * 26, [0.0] * 25])
+    assert issubclass(InvalidAnglesError, IkError)
 
 
 class _Space:

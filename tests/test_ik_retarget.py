@@ -3,6 +3,8 @@ and every frame of the real SBU, K3HI and CMU recordings -> in-limit, balanced, 
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -111,7 +113,14 @@ def test_round_trip_recovers_the_angles(legs):
     rng = np.random.default_rng(11)
     poses = np.array([_random_pose(rng, legs) for _ in range(40)])
     skeletons = np.array([skeleton_on_nao(q, yaw=rng.uniform(-3, 3)) for q in poses])
-    result = RETARGETER.retarget(skeletons)
+    # Unrelated poses: each on its own (an array is a sequence, solved in continuation).
+    results = [RETARGETER.retarget(s) for s in skeletons]
+    result = SimpleNamespace(
+        **{
+            k: np.concatenate([getattr(r, k) for r in results])
+            for k in ("angles", "hand_error", "balance_shift", "margin")
+        }
+    )
     np.testing.assert_allclose(result.angles[:, ARMS_AND_HEAD], poses[:, ARMS_AND_HEAD], atol=1e-6)
     np.testing.assert_allclose(result.hand_error, 0.0, atol=1e-6)
     untouched = np.all(result.balance_shift == 0, axis=1)
