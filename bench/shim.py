@@ -14,7 +14,11 @@ in the same run (so machine load hits them alike):
 Calls: ``ALMotion.getAngles("Body", True)`` and ``ALMotion.setAngles`` of 25 joints
 (within the velocity limits, so the safety net passes them unchanged). Prints JSON with
 p50/p99/mean round-trip times in microseconds per path and call, and the hop the shim
-adds: ``shim - direct`` at p50 and p99 and the ratio ``shim / direct``.
+adds, ``shim_adds``: ``p50_us`` = shim p50 - direct p50 (the shift of the median),
+``p99_difference_us`` = shim p99 - direct p99 (a difference of two p99s, not the p99 of
+the hop: the calls are timed in blocks, not paired), the ratios ``shim / direct`` at p50
+and p99 (``ratio_p50``, ``ratio_p99``) and ``over_qi_alone_p50_us`` = shim p50 - qi_direct
+p50.
 
 Usage: ``.venv/bin/python bench/shim.py [--calls N] [--block N]``.
 """
@@ -160,7 +164,7 @@ def main() -> int:
         entry = {path: stats(values) for path, values in paths.items()}
         entry["shim_adds"] = {
             "p50_us": entry["shim"]["p50_us"] - entry["direct"]["p50_us"],
-            "p99_us": entry["shim"]["p99_us"] - entry["direct"]["p99_us"],
+            "p99_difference_us": entry["shim"]["p99_us"] - entry["direct"]["p99_us"],
             "ratio_p50": entry["shim"]["p50_us"] / entry["direct"]["p50_us"],
             "ratio_p99": entry["shim"]["p99_us"] / entry["direct"]["p99_us"],
             "over_qi_alone_p50_us": entry["shim"]["p50_us"] - entry["qi_direct"]["p50_us"],

@@ -2,7 +2,7 @@
 
 For each rate (83.3 Hz = NAO V6's 12 ms cycle, and 100 Hz), the same streaming work
 (read the measured angles, safety chain, send ``setAngles`` as a notification, telemetry)
-runs for ``--duration`` seconds against the simulated NAO in another process, paced
+runs for ``--duration`` seconds (20) against the simulated NAO in another process, paced
 
 * by :class:`robot.rate.FixedRate` (absolute schedule, missed ticks skipped and counted;
   the streamer prepares each command in the ``spin`` before its tick and sends it on the
@@ -10,10 +10,17 @@ runs for ``--duration`` seconds against the simulated NAO in another process, pa
 * by ``loop_rate_limiters.RateLimiter`` (PyPI; re-arms from the wake-up time; the same
   :meth:`Streamer.step` runs after each of its wake-ups),
 
-one after the other in the same run, with the same process settings (GIL switch
-interval, frozen GC: ``--switch-interval``, ``--no-freeze-gc``), plus a third run,
-``fixed_rate_realtime``: the streamer's tick thread at SCHED_FIFO ``--realtime-priority``
-(10; 0: no such run; ``tuning_warnings`` says if the OS refused it). The producer sends a
+in the same run, with the same process settings (GIL switch interval, frozen GC:
+``--switch-interval``, ``--no-freeze-gc``), plus a third pacer, ``fixed_rate_realtime``:
+the streamer's tick thread at SCHED_FIFO ``--realtime-priority`` (10; 0: no such pacer;
+``tuning_warnings`` says if the OS refused it). The pacers are **interleaved**: each
+pacer's ``--duration`` is split into ``--segments`` (5) runs of ``duration / segments``
+seconds, and segment by segment every rate and pacer runs in turn (the pacers' order
+rotating by segment), so a change in machine load hits every pacer alike. A fresh
+streamer (session, telemetry) runs each segment; intervals are taken within segments
+only. The defaults take about 2 minutes (20 s x 3 pacers x 2 rates, ~1,650-2,000
+intervals per pacer and rate); the long version of earlier runs is ``--duration 60``
+(``--segments 1``: one after the other, as before). The producer sends a
 target every 1/30 s, after ``--producer-work`` ms of pure-Python work (0; the model and IK
 hold the GIL that long in the live path), while **stall probes** watch the machine.
 
@@ -42,15 +49,21 @@ send is on it.
 
 Printed JSON per rate and pacer: ``ticks_sent``, ``ticks_skipped``, ``nominal_ticks``
 (periods elapsed), ``schedule_error_pct`` = (sent + skipped - nominal) / nominal x 100
-(the drift; the target is within 0.1 %), ``mean_rate_hz``, period error
+(the drift; the target is within 0.1 %), ``mean_rate_hz``, ``intervals`` (tick
+intervals measured, within segments), period error
 ``|interval - period x ticks spanned|`` p50/p99/max [ms] over all ticks and outside
 stalls (on an absolute schedule one late tick shows in two intervals), the tick lateness
 (send against the schedule; for the RateLimiter, against its own re-armed deadline,
 which is its interval error) over all ticks and outside stalls, the in-stall counts, the
 simulated NAO's violation count and the load average (``os.getloadavg``) before and after
-the run. ``machine_stalls`` gives each probe's CPU, policy, threshold, sleep and count.
+the run (before its first segment, after its last). Per rate, each FixedRate pacer has
+``ratio_to_rate_limiter``: its period error p50 and p99, over all ticks and outside
+stalls, divided by the same figure of ``rate_limiter`` (the baseline, measured in the same
+run, interleaved with it; null where the baseline is 0). ``machine_stalls`` gives each
+probe's CPU, policy, threshold, sleep and count.
 
-Usage: ``.venv/bin/python bench/stream.py [--duration 60] [--rates 83.333 100]``.
+Usage: ``.venv/bin/python bench/stream.py [--duration 20] [--segments 5]
+[--rates 83.333 100]`` (the long version: ``--duration 60``).
 """
 
 from __future__ import annotations
@@ -159,7 +172,12 @@ def _load() -> list[float]:
 
 
 def _run_fixed(
-    url: str, rate: float, args: argparse.Namespace, telemetry_path: Path, priority: int | None
+    url: str,
+    rate: float,
+    args: argparse.Namespace,
+    telemetry_path: Path,
+    priority: int | None,
+    duration: float,
 ) -> dict:
     load_before = _load()
     session = Session(timeout=2.0).connect(url, timeout=5.0)
@@ -168,7 +186,7 @@ def _run_fixed(
     producer = Producer(streamer, args.producer_work / 1e3)
     producer.thread.start()
     streamer.start()
-    time.sleep(args.duration)
+    time.sleep(duration)
     streamer.stop(blend=False)
     streamer.join(timeout=10.0)
     producer.stop.set()
@@ -187,7 +205,7 @@ def _run_fixed(
 
 
 def _run_rate_limiter(
-    url: str, rate: float, args: argparse.Namespace, telemetry_path: Path
+    url: str, rate: float, args: argparse.Namespace, telemetry_path: Path, duration: float
 ) -> dict:
     load_before = _load()
     session = Session(timeout=2.0).connect(url, timeout=5.0)
@@ -201,7 +219,7 @@ def _run_rate_limiter(
     previous = start - 1 / rate
     k = 0
     with streamer.realtime_settings():  # the same process settings as the streamer's loop
-        while time.monotonic() - start < args.duration:
+        while time.monotonic() - start < duration:
             limiter.sleep()
             now = time.monotonic()
             # the same step as the streamer's own loop, only paced differently
@@ -250,13 +268,31 @@ def _ms(values: np.ndarray) -> dict:
     return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(top), 4)}
 
 
-def _outside(errors: np.ndarray, lateness: np.ndarray, t, stalls, pad: float) -> dict:
-    overlaps = _in_stall(t, stalls, pad)
-    # The interval after a stalled one starts at a tick the stall made late: the stall's too.
-    stalled = overlaps | np.concatenate(([False], overlaps[:-1]))
+def _segment(run: dict, fixed: bool) -> dict:
+    """One segment's intervals: period error, lateness and skipped ticks before each."""
+    t, index, period = run["t"], run["index"], run["period"]
+    errors = np.abs(np.diff(t) - period * np.diff(index))
+    if fixed:  # how late each tick was sent against the absolute schedule
+        lateness = (t - (run["start"] + period * index))[1:]
+    else:  # the RateLimiter re-arms from each wake-up: its lateness is the interval error
+        lateness = np.abs(np.diff(t) - period)
+    return {"t": t, "errors": errors, "lateness": lateness, "gaps": np.diff(index) - 1}
+
+
+def _outside(parts: list[dict], stalls: np.ndarray, pad: float) -> dict:
+    overlaps, stalled = [], []
+    for part in parts:
+        over = _in_stall(part["t"], stalls, pad)
+        # The interval after a stalled one starts at a tick the stall made late: the stall's.
+        overlaps.append(over)
+        stalled.append(over | np.concatenate(([False], over[:-1])))
+    overlaps, stalled = np.concatenate(overlaps), np.concatenate(stalled)
+    errors = np.concatenate([part["errors"] for part in parts])
+    lateness = np.concatenate([part["lateness"] for part in parts])
     return {
         "overlaps": overlaps,
         "stalled": stalled,
+        "errors": errors[~stalled],
         "period_error_ms": _ms(errors[~stalled]),
         "tick_lateness_ms": _ms(lateness[~stalled]),
         "in_stall_intervals": int(stalled.sum()),
@@ -265,33 +301,35 @@ def _outside(errors: np.ndarray, lateness: np.ndarray, t, stalls, pad: float) ->
 
 
 def _stats(
-    run: dict,
+    segments: list[dict],
     stalls: np.ndarray,
     whole: np.ndarray,
     legacy: np.ndarray,
     pad: float,
     skipped_counted: bool,
 ) -> dict:
-    t, index, period = run["t"], run["index"], run["period"]
-    nominal = int(math.floor((run["end"] - run["start"]) / period)) + 1
-    sent = len(t)
-    skipped = int(index[-1] + 1 - sent) if skipped_counted else 0
-    errors = np.abs(np.diff(t) - period * np.diff(index))
-    if skipped_counted:  # how late each tick was sent against the absolute schedule
-        lateness = (t - (run["start"] + period * index))[1:]
-    else:  # the RateLimiter re-arms from each wake-up: its lateness is the interval error
-        lateness = np.abs(np.diff(t) - period)
-    calm = _outside(errors, lateness, t, stalls, pad)
-    strict = _outside(errors, lateness, t, whole, pad)
-    old = _outside(errors, lateness, t, legacy, 0.002)
-    gaps = np.diff(index) - 1  # ticks skipped before each tick
+    """The figures of one pacer at one rate, over all its segments."""
+    period = segments[0]["period"]
+    nominal = sum(int(math.floor((r["end"] - r["start"]) / period)) + 1 for r in segments)
+    sent = sum(len(r["t"]) for r in segments)
+    skipped = sum(int(r["index"][-1] + 1 - len(r["t"])) for r in segments) if skipped_counted else 0
+    parts = [_segment(r, skipped_counted) for r in segments]
+    errors = np.concatenate([part["errors"] for part in parts])
+    lateness = np.concatenate([part["lateness"] for part in parts])
+    calm = _outside(parts, stalls, pad)
+    strict = _outside(parts, whole, pad)
+    old = _outside(parts, legacy, 0.002)
+    gaps = np.concatenate([part["gaps"] for part in parts])  # ticks skipped before each
     skips_outside = int(gaps[(gaps > 0) & ~calm["overlaps"]].sum())
+    span = sum(float(r["t"][-1] - r["t"][0]) for r in segments)
+    warnings = list(dict.fromkeys(w for r in segments for w in r["warnings"]))
     return {
         "ticks_sent": sent,
         "ticks_skipped": skipped,
         "nominal_ticks": nominal,
         "schedule_error_pct": round((sent + skipped - nominal) / nominal * 100, 4),
-        "mean_rate_hz": round((sent - 1) / (t[-1] - t[0]), 4),
+        "mean_rate_hz": round((sent - len(segments)) / span, 4),
+        "intervals": int(len(errors)),
         "period_error_ms": _ms(errors),
         "period_error_outside_stalls_ms": calm["period_error_ms"],
         "tick_lateness_ms": _ms(lateness),
@@ -310,9 +348,27 @@ def _stats(
             "in_stall_intervals": old["in_stall_intervals"],
             "in_stall_fraction": old["in_stall_fraction"],
         },
-        "load_avg": run["load"],
-        "tuning_warnings": run["warnings"],
+        "load_avg": {
+            "before": segments[0]["load"]["before"],
+            "after": segments[-1]["load"]["after"],
+        },
+        "tuning_warnings": warnings,
+        "_errors": {"all": errors, "outside_stalls": calm["errors"]},
     }
+
+
+def _ratios(stats: dict, baseline: dict) -> dict:
+    """Period error p50 and p99 of ``stats`` over the same of ``baseline`` (same run)."""
+    out = {}
+    for key in ("all", "outside_stalls"):
+        a, b = stats["_errors"][key], baseline["_errors"][key]
+        for q in (50, 99):
+            name = f"period_error_p{q}" + ("" if key == "all" else "_outside_stalls")
+            if not len(a) or not len(b) or np.percentile(b, q) <= 0:
+                out[name] = None
+            else:
+                out[name] = round(float(np.percentile(a, q) / np.percentile(b, q)), 3)
+    return out
 
 
 def _start_probes(args: argparse.Namespace, total: float) -> list[subprocess.Popen]:
@@ -349,7 +405,12 @@ def _stall_summary(stalls: np.ndarray, window: tuple[float, float]) -> dict:
 def main() -> None:
     """Run the benchmark and print its JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=60.0, help="seconds per run")
+    parser.add_argument(
+        "--duration", type=float, default=20.0, help="seconds per pacer and rate (60: long)"
+    )
+    parser.add_argument(
+        "--segments", type=int, default=5, help="interleaved runs each duration is split into"
+    )
     parser.add_argument("--rates", type=float, nargs="+", default=[1 / 0.012, 100.0])
     parser.add_argument("--stall-threshold", type=float, default=2.0, help="probe gap [ms]")
     parser.add_argument("--probe-sleep", type=float, default=0.5, help="probe's sleep [ms]")
@@ -366,15 +427,25 @@ def main() -> None:
         "--realtime-priority",
         type=int,
         default=10,
-        help="SCHED_FIFO priority of the tick in the extra fixed_rate_realtime run (0: no run)",
+        help="SCHED_FIFO priority of the tick in the extra fixed_rate_realtime pacer (0: none)",
     )
     args = parser.parse_args()
 
     priority_rt = args.realtime_priority or None
-    total = args.duration * (3 if priority_rt else 2) * len(args.rates) + 30.0
+    # (name, SCHED_FIFO priority, FixedRate?); the RateLimiter is the baseline.
+    pacer_specs = [("fixed_rate", None, True)]
+    if priority_rt is not None:
+        pacer_specs.append(("fixed_rate_realtime", priority_rt, True))
+    pacer_specs.append(("rate_limiter", None, False))
+    segments = max(1, args.segments)
+    segment_s = args.duration / segments
+    n_runs = len(pacer_specs) * len(args.rates) * segments
+    total = args.duration * len(pacer_specs) * len(args.rates) + 30.0 + 3.0 * n_runs
     probes = _start_probes(args, total)
     results: dict = {
         "duration_s": args.duration,
+        "segments": segments,
+        "segment_s": round(segment_s, 3),
         "settings": {
             "spin_ms": args.spin,
             "switch_interval_ms": args.switch_interval or 5.0,
@@ -384,26 +455,24 @@ def main() -> None:
         },
         "rates": {},
     }
-    runs = []
+    runs = {rate: {name: ([], [0]) for name, _, _ in pacer_specs} for rate in args.rates}
     with spawn_mock_process() as mock, tempfile.TemporaryDirectory() as tmp:
         admin = Session(timeout=5.0).connect(mock.url, timeout=5.0)
         mock_robot = admin.service("MockRobot")
         admin.service("ALMotion").wakeUp(_timeout=30.0)
-        for rate in args.rates:
-            pacers = {}
-            for name, priority in [("fixed_rate", None), ("fixed_rate_realtime", priority_rt)]:
-                if name == "fixed_rate_realtime" and priority_rt is None:
-                    continue
-                mock_robot.reset()
-                path = Path(tmp) / f"{rate}-{name}.telemetry"
-                run = _run_fixed(mock.url, rate, args, path, priority)
-                pacers[name] = (run, len(mock_robot.getViolations(0)), True)
-            mock_robot.reset()
-            limiter = _run_rate_limiter(
-                mock.url, rate, args, Path(tmp) / f"{rate}-limiter.telemetry"
-            )
-            pacers["rate_limiter"] = (limiter, len(mock_robot.getViolations(0)), False)
-            runs.append((rate, pacers))
+        for s in range(segments):
+            for rate in args.rates:
+                turn = s % len(pacer_specs)
+                for name, priority, fixed in pacer_specs[turn:] + pacer_specs[:turn]:
+                    mock_robot.reset()
+                    path = Path(tmp) / f"{rate}-{name}-{s}.telemetry"
+                    if fixed:
+                        run = _run_fixed(mock.url, rate, args, path, priority, segment_s)
+                    else:
+                        run = _run_rate_limiter(mock.url, rate, args, path, segment_s)
+                    done, violations = runs[rate][name]
+                    done.append(run)
+                    violations[0] += len(mock_robot.getViolations(0))
         admin.close()
     reports = []
     for probe in probes:
@@ -418,16 +487,24 @@ def main() -> None:
     for report in per_cpu[1:]:
         whole = _intersect(whole, np.array(report["stalls"], dtype=float).reshape(-1, 2))
     pad = args.stall_pad / 1e3
-    for rate, pacers in runs:
+    fixed_of = {name: fixed for name, _, fixed in pacer_specs}
+    for rate, pacers in runs.items():
         per_pacer = {}
-        for name, (run, violations, fixed) in pacers.items():
-            stats = _stats(run, stalls, whole, legacy, pad, skipped_counted=fixed)
-            stats["robot_violations"] = violations
+        for name, (done, violations) in pacers.items():
+            fixed = fixed_of[name]
+            stats = _stats(done, stalls, whole, legacy, pad, skipped_counted=fixed)
+            stats["robot_violations"] = violations[0]
             if not fixed:
                 stats["drift_ticks"] = stats["ticks_sent"] - stats["nominal_ticks"]
             per_pacer[name] = stats
+        baseline = per_pacer["rate_limiter"]
+        for name, stats in per_pacer.items():
+            if name != "rate_limiter":
+                stats["ratio_to_rate_limiter"] = _ratios(stats, baseline)
+        for stats in per_pacer.values():
+            del stats["_errors"]
         results["rates"][f"{rate:.3f}"] = per_pacer
-    every = [run for _, pacers in runs for run, _, _ in pacers.values()]
+    every = [run for pacers in runs.values() for done, _ in pacers.values() for run in done]
     window = (min(r["start"] for r in every), max(r["end"] for r in every))
     results["machine_stalls"] = {
         "threshold_ms": args.stall_threshold,
