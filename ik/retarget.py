@@ -505,7 +505,7 @@ class Retargeter:
     # ----------------------------------------------------------------------------- arms
 
     def _arms(
-        self, upper: list, fore: list, previous: np.ndarray | None
+        self, upper: list, fore: list, previous: np.ndarray | None, continuous: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """Arm angles ``(T, 2, 4)`` [rad] and gripper errors ``(T, 2)`` [m] of every frame,
         each frame solved in continuation of the one before (see :meth:`ArmSolver.solve`).
@@ -514,6 +514,7 @@ class Retargeter:
             upper, fore: per frame and arm, the human's shoulder -> elbow and elbow -> hand
                 vectors in the body frame (from :meth:`_human_in_body`).
             previous: ``(2, 4)`` arm angles of the frame before the first [rad], or None.
+            continuous: False solves each frame alone.
         """
         q = np.empty((len(upper), 2, 4))
         error = np.empty((len(upper), 2))
@@ -521,7 +522,9 @@ class Retargeter:
         for t, (upper_t, fore_t) in enumerate(zip(upper, fore, strict=True)):
             for side, solver in enumerate(self._arm_solvers):
                 pose, error[t, side] = solver.solve(upper_t[side], fore_t[side], last[side])
-                q[t, side] = last[side] = pose
+                q[t, side] = pose
+                if continuous:
+                    last[side] = pose
         return q, error
 
     def _legs(
@@ -586,14 +589,19 @@ class Retargeter:
 
     # ---------------------------------------------------------------------------- public
 
-    def retarget(self, positions: np.ndarray, previous: np.ndarray | None = None) -> RetargetResult:
+    def retarget(
+        self,
+        positions: np.ndarray,
+        previous: np.ndarray | None = None,
+        *,
+        continuous: bool = True,
+    ) -> RetargetResult:
         """Retarget human joint positions to balanced, in-limit NAO poses.
 
         ``(T, 15, 3)`` is a sequence, solved frame by frame, each in continuation of the
         one before: a human arm can be copied by NAO arm poses far apart (the shoulder or
         elbow turned the other way round), and the arms keep to the one they have unless
-        another copies the arm clearly better (:meth:`ik.arm.ArmSolver.solve`). To
-        retarget unrelated skeletons, call it once for each.
+        another copies the arm clearly better (:meth:`ik.arm.ArmSolver.solve`).
 
         Args:
             positions: ``(15, 3)`` or ``(T, 15, 3)`` in HUMAN_JOINTS order [m], world
@@ -601,6 +609,10 @@ class Retargeter:
             previous: ``(26,)`` NAO angles [rad] of the frame before ``positions``' first,
                 to continue from (a live stream retargeted one frame at a time passes the
                 last result's ``angles[-1]``).
+            continuous: False solves every frame on its own, so the same skeleton always
+                gives the same pose (unrelated skeletons; training targets, where a
+                posture space needs the pose to be a function of the skeleton), at the
+                price of a switch wherever a frame is nearer the other pose.
 
         Returns:
             The poses and per-frame margins (rows for each frame; a single frame gives
@@ -612,11 +624,13 @@ class Retargeter:
             BalanceError: a frame that no in-limit leg adjustment balances.
         """
         p = self._validate(positions)
+        if previous is not None and not continuous:
+            raise InvalidAnglesError("retarget: previous is for continuous=True only")
         last_arms = None if previous is None else self._previous_arms(previous)
         n = len(p)
         upper, fore, head_pitch, up, _, offset, ground = self._human_in_body(p)
         q = np.zeros((n, N_JOINTS))
-        q[:, _ARM_INDEX], hand_error = self._arms(upper, fore, last_arms)
+        q[:, _ARM_INDEX], hand_error = self._arms(upper, fore, last_arms, continuous)
         q[:, _HEAD_PITCH] = head_pitch
         q[:, _HANDS] = self.config.hand_opening
         return self._balanced(q, offset, ground, up, hand_error)

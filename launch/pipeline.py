@@ -629,7 +629,14 @@ def response_error(config: LaunchConfig, data: PreparedData, result: LiveResult)
     ):
         return {"measured": False}
     try:
-        truth = retargeter_for(config).retarget(data.replay_reactor).angles
+        # As the model's targets were made: frame by frame in robot mode (its training
+        # demonstrations, see retarget_demonstrations), in continuation in character mode
+        # (as its producer retargets live).
+        truth = (
+            retargeter_for(config)
+            .retarget(data.replay_reactor, continuous=config.run.mode != "robot")
+            .angles
+        )
     except IkError as exc:
         return {"measured": False, "why": str(exc)[:120]}
     produced = np.array(result.targets)

@@ -125,7 +125,12 @@ def retarget_demonstrations(
     out, margins = [], []
     for i, reactor in enumerate(reactors):
         try:
-            result = retargeter.retarget(np.asarray(reactor, dtype=float))
+            # Each frame on its own: the reactor's posture space is fitted on these angles,
+            # and it needs the same skeleton to give the same pose in every demonstration.
+            # Solved in continuation, a demonstration's pose depended on its past, and the
+            # dry run's RNN answered worse (seeds 0-5: 27-126 % of the response's
+            # amplitude, against 25-53 % frame by frame).
+            result = retargeter.retarget(np.asarray(reactor, dtype=float), continuous=False)
         except IkError as exc:
             raise PipelineError(f"retargeting demonstration {i} to NAO failed: {exc}") from None
         out.append(np.asarray(result.angles, dtype=float))

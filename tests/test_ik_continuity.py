@@ -199,3 +199,24 @@ def test_real_recordings_flip_far_less_than_frames_solved_alone(shared_data: pat
             jumps_alone += int(np.sum(np.abs(np.diff(alone, axis=0)) > 1.5))
     assert jumps_alone > 50  # these recordings do have frames where a pose flips
     assert jumps_sequence <= 0.4 * jumps_alone
+
+
+def test_frame_by_frame_gives_each_skeleton_its_own_pose():
+    skeletons = raised_behind(10.0, np.linspace(-20.0, 20.0, 60))
+    alone = np.concatenate([RETARGETER.retarget(f).angles for f in skeletons])
+    np.testing.assert_array_equal(RETARGETER.retarget(skeletons, continuous=False).angles, alone)
+    with pytest.raises(InvalidAnglesError, match="previous is for continuous=True only"):
+        RETARGETER.retarget(skeletons, previous=alone[0], continuous=False)
+
+
+def test_robot_mode_demonstrations_are_retargeted_frame_by_frame():
+    # The reactor's posture space is fitted on these angles: the same skeleton must give
+    # the same pose in every demonstration, whatever came before it.
+    from launch.robot_mode import retarget_demonstrations
+
+    up_then_down = raised_behind(10.0, np.concatenate([np.linspace(-20, 20, 40), [20, -20]]))
+    down = raised_behind(10.0, np.array([20.0, -20.0]))
+    targets, _ = retarget_demonstrations([up_then_down, down], RETARGETER)
+    np.testing.assert_array_equal(targets[0][-2:], targets[1])
+    continued = RETARGETER.retarget(up_then_down).angles
+    assert np.abs(continued[-2:] - targets[1]).max() > 1.0  # in continuation they differ
