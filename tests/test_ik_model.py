@@ -13,7 +13,7 @@ import pytest
 from ik.exceptions import InvalidAnglesError, KinematicModelError, UnknownLinkError
 from ik.model import DATA_FILE, NaoModel
 from robot.joints import JOINT_NAMES, NAO_V6
-from tests.conftest import REPO
+from tests.conftest import REPO, require_resource
 
 N_CONFIGS = 1000
 
@@ -35,7 +35,12 @@ def model() -> NaoModel:
 
 
 def _load_urdf(shared_reference, tmp_path, patched: bool):
-    yourdfpy = pytest.importorskip("yourdfpy")
+    require_resource(
+        importlib.util.find_spec("yourdfpy") is not None,
+        "needs yourdfpy, the independent URDF library (pip install -e '.[dev]')",
+    )
+    import yourdfpy
+
     text = (shared_reference / "nao_v5.urdf").read_text()
     if patched:
         for old, new, count in URDF_PATCHES:

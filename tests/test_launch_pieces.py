@@ -202,6 +202,9 @@ def test_live_loop_corrupts_when_asked_and_stops_at_duration():
 def test_report_percentiles_and_json(tmp_path):
     stats = percentiles_ms([0.001] * 99 + [0.010])
     assert stats["n"] == 100 and stats["p50_ms"] == pytest.approx(1.0)
+    # np.percentile (linear): the 99th of 100 samples sits at 0.99 * 99 = 98.01 in the sorted
+    # values, 1 % of the way from the last 1 ms sample to the 10 ms one: 1 + 0.01 * 9 ms.
+    assert stats["p99_ms"] == pytest.approx(1.09)
     assert stats["max_ms"] == pytest.approx(10.0)
     report = RunReport(mode="robot", latency_ms={"x": percentiles_ms([])})
     report.failures.append("the robot recorded 1 limit violation(s)")

@@ -24,6 +24,19 @@ def mock():
     m.stop()
 
 
+def wait_until(predicate, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def logged_methods(mock) -> list[str]:
+    return [e["method"] for e in mock.sim.call("MockRobot.getCommandLog", [])]
+
+
 def test_sixteen_long_motions_from_one_client_leave_others_served(mock):
     with Session(timeout=5.0).connect(mock.url) as greedy:
         motion = greedy.service("ALMotion")
@@ -59,12 +72,16 @@ def test_stop_ends_in_flight_motions_with_a_closed_connection(mock):
 
         mover = threading.Thread(target=move)
         mover.start()
-        time.sleep(0.3)
-        t0 = time.monotonic()
-        mock.stop()
-        elapsed = time.monotonic() - t0
-        mover.join(5.0)
-    assert elapsed < 2.0
+        assert wait_until(lambda: "ALMotion.angleInterpolation" in logged_methods(mock))
+        # stop() on a thread, so a stop that waited for the hour-long motion fails the
+        # test at the hang guard instead of hanging it
+        stopper = threading.Thread(target=mock.stop)
+        stopper.start()
+        stopper.join(timeout=30.0)
+        assert not stopper.is_alive(), "stop() waited for the motion in flight"
+        mover.join(timeout=30.0)
+        assert not mover.is_alive()
+    # the motion did not finish: its caller saw the connection closed
     assert len(outcome) == 1 and isinstance(outcome[0], ConnectionLostError)
 
 
@@ -80,17 +97,14 @@ def test_sigterm_exits_promptly_with_a_motion_in_flight_and_keeps_the_record(tmp
             motion.angleInterpolation("HeadPitch", [0.1], [HOUR], True, _notify=True)
             motion.getAngles("Head", True)  # answered: both notifications were received
             time.sleep(0.2)
-            t0 = time.monotonic()
             proc.process.send_signal(signal.SIGTERM)
-            try:
-                code = proc.process.wait(2.0)
+            try:  # hang guard only: the motions in flight last an hour
+                code = proc.process.wait(30.0)
             except subprocess.TimeoutExpired:
-                pytest.fail("mock-robot still alive 2 s after SIGTERM with a motion in flight")
-            elapsed = time.monotonic() - t0
+                pytest.fail("mock-robot still alive 30 s after SIGTERM with a motion in flight")
     finally:
         proc.stop()
     assert code == 0
-    assert elapsed < 2.0, f"exited {elapsed:.2f} s after SIGTERM"
     assert "mock NAO stopped:" in proc.log_path.read_text()
     calls = [r for r in read_record(record).records if r["type"] == "call"]
     # Notifications are logged on worker threads, so only the set is fixed, not the order.

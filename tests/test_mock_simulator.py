@@ -416,13 +416,20 @@ def test_refuse_calls_fault(awake):
     assert motion_calls[-2:] == ["ALMotion.setAngles", "ALMotion.getAngles"]
 
 
-def test_latency_fault_delays_calls(awake):
+def test_latency_fault_delays_calls(awake, monkeypatch):
     import time
+    from types import SimpleNamespace
 
+    import robot.mock.simulator
+
+    slept: list[float] = []  # a spy for the simulator's sleep: the delays it asked for
+    monkeypatch.setattr(
+        robot.mock.simulator, "time", SimpleNamespace(monotonic=time.monotonic, sleep=slept.append)
+    )
     awake.call("MockRobot.injectFault", ["latency", {"seconds": 0.05}])
-    start = time.monotonic()
-    awake.call("ALMotion.getAngles", ["HeadYaw", True])
-    assert time.monotonic() - start >= 0.05  # a lower bound only: sleep never wakes early
+    assert slept == []
+    assert awake.call("ALMotion.getAngles", ["HeadYaw", True]) == [0.0]
+    assert slept == [0.05]  # the call was held for the fault's 0.05 s, once
     assert awake.call("MockRobot.getFaults", []) == {"latency": {"seconds": 0.05, "methods": None}}
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from types import SimpleNamespace
 
 import pytest
 from fake_clock import FakeClock
@@ -133,10 +134,45 @@ def test_due_refuses_a_tick_it_did_not_plan():
         rate.wait_due(stale)
 
 
-def test_plan_wakes_before_the_tick_and_due_never_returns_early_on_the_real_clock():
+class ReadingClock(FakeClock):
+    """A fake clock that also moves a little on every read, so a busy-wait on it ends."""
+
+    def __call__(self) -> float:
+        self.now += 1e-5
+        return self.now
+
+
+def test_plan_wakes_spin_before_the_tick_and_due_busy_waits_to_it(monkeypatch):
+    import robot.rate
+
+    clock = ReadingClock()
+    woke_at: list[float] = []
+
+    def sleep(duration: float) -> None:
+        clock.sleep(duration)
+        woke_at.append(clock.now)
+
+    # The busy-wait runs only on the real clock (``clock is time.monotonic``): make the
+    # rate module's ``time.monotonic`` this fake clock, so the spin is on and exact.
+    monkeypatch.setattr(robot.rate, "time", SimpleNamespace(monotonic=clock, sleep=sleep))
+    rate = FixedRate(200.0, clock=clock, sleep=sleep, spin=0.002)
+    rate.wait()
+    for k in range(1, 20):
+        woke_at.clear()
+        planned = rate.plan()
+        assert planned.index == k
+        # plan() slept until 2 ms before the tick, not until the tick
+        assert woke_at[-1] == pytest.approx(planned.scheduled - 0.002, abs=1e-9)
+        assert planned.woke == pytest.approx(planned.scheduled - 0.002, abs=1e-4)
+        tick = rate.wait_due(planned)
+        assert len(woke_at) == 1  # one sleep, in plan(): wait_due() spun the last 2 ms
+        assert (tick.index, tick.skipped) == (k, 0)
+        assert planned.scheduled <= tick.actual < planned.scheduled + 1e-4
+
+
+def test_due_never_returns_before_the_planned_tick_on_the_real_clock():
     rate = FixedRate(200.0, spin=0.002)
     for _ in range(20):
         planned = rate.plan()
         tick = rate.wait_due(planned)
-        assert planned.earliest >= planned.scheduled
-        assert tick.actual >= planned.scheduled and tick.actual >= planned.woke
+        assert tick.actual >= planned.scheduled  # plan() woke early; wait_due() spun to it

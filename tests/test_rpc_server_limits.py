@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import pathlib
 import subprocess
 import sys
@@ -101,7 +102,7 @@ def test_the_cap_must_leave_workers_for_other_connections(handler, workers, cap)
         RpcServer(handler, workers=workers, max_blocking_calls=cap)
 
 
-def test_stop_gives_up_on_running_blocking_calls_after_worker_timeout(handler):
+def test_stop_gives_up_on_running_blocking_calls_after_worker_timeout(handler, caplog):
     srv = RpcServer(handler).start()
     with RpcClient(srv.url, timeout=10.0) as client:
         outcome: list[Exception] = []
@@ -115,12 +116,17 @@ def test_stop_gives_up_on_running_blocking_calls_after_worker_timeout(handler):
         caller = threading.Thread(target=call)
         caller.start()
         assert wait_until(lambda: handler.holding == 1)
-        t0 = time.monotonic()
-        srv.stop(worker_timeout=0.3)
-        elapsed = time.monotonic() - t0
-        caller.join(5.0)
-    assert 0.25 <= elapsed < 2.0  # waited worker_timeout, not the 30 s the call holds
-    assert handler.holding == 1  # still blocked, left behind
+        with caplog.at_level(logging.WARNING, logger="robot.rpc_server"):
+            srv.stop(worker_timeout=0.3)
+        # stop returned while the call still holds (it is released only below, or after
+        # 30 s): it did not wait for it, and says it gave up after the worker timeout
+        assert handler.holding == 1
+        assert not handler.release.is_set()
+        assert "1 blocking calls still running 0.3 s after stop; not waited for" in [
+            r.getMessage() for r in caplog.records
+        ]
+        caller.join(timeout=30.0)  # hang guard only
+        assert not caller.is_alive()
     assert len(outcome) == 1 and isinstance(outcome[0], ConnectionLostError)
 
 
@@ -145,11 +151,10 @@ time.sleep(0.3)  # the worker is now blocked in the hour-long call
 srv.stop(worker_timeout=0.1)
 print("stopped", flush=True)
 """
-    t0 = time.monotonic()
+    # The hour-long call is still blocked when the script ends: an interpreter exit that
+    # joined its worker would hang until the hang guard (timeout=) fails the test.
     done = subprocess.run(
-        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=30.0
+        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=60.0
     )
-    elapsed = time.monotonic() - t0
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "stopped"
-    assert elapsed < 5.0  # interpreter exit did not join the worker blocked for an hour

@@ -106,6 +106,33 @@ def test_coupled_dependent_is_clamped_at_the_final_independent_value():
     assert yaw < 1.3  # limited by velocity
 
 
+@pytest.mark.parametrize(
+    ("coupled_margin", "last_pitch", "wanted_pitch", "expected"),
+    [
+        # The HeadYaw->HeadPitch table (robot/data/nao_v6.json, from Aldebaran's joint
+        # page) has a breakpoint at yaw 1.089958 rad with pitch in [-0.430049, 0.300022].
+        # Both edges are inside HeadPitch's own margins (-0.652, 0.4949): the coupled
+        # margin alone sets the limit.
+        (0.01, 0.29, 0.33, 0.300022 - 0.01),
+        (0.01, -0.41, -0.45, -0.430049 + 0.01),
+        (0.05, 0.24, 0.29, 0.300022 - 0.05),
+    ],
+)
+def test_coupled_dependent_keeps_the_coupled_margin_from_the_table_edge(
+    coupled_margin, last_pitch, wanted_pitch, expected
+):
+    config = SafetyConfig(coupled_margin=coupled_margin)
+    last = STAND.copy()
+    last[IDX("HeadYaw")] = 1.089958
+    last[IDX("HeadPitch")] = last_pitch  # inside the narrowed range
+    request = last.copy()
+    request[IDX("HeadPitch")] = wanted_pitch  # past it, within one velocity step (0.07)
+    result = apply_limits(request, last, PERIOD, PERIOD, config=config)
+    assert result.command[IDX("HeadYaw")] == 1.089958
+    assert result.command[IDX("HeadPitch")] == pytest.approx(expected, abs=1e-9)
+    assert _reasons(result, "HeadPitch") == [ClampReason.COUPLED_LIMIT]
+
+
 def test_coupled_independent_waits_for_a_dependent_that_cannot_follow():
     # LAnklePitch may move 6.96 rad/s but the roll range shrinks 2.2 rad per rad of pitch,
     # faster than LAnkleRoll (4.53 rad/s) can follow: the pitch must be held back.

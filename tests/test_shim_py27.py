@@ -207,6 +207,8 @@ def test_a_hung_naoqi_call_times_out_under_2_7(shim27):
         with pytest.raises(RemoteError) as info:
             session.service("ALMemory").getData("Test/Hang")
         assert info.value.type_name == "TimeoutError"
+        # ended by the shim's --call-timeout 0.5, not the stand-in's 30 s hang
+        assert "ALMemory.getData did not return within 0.500 s" in info.value.message
         assert session.service("ALMotion").robotIsWakeUp() is False  # still serving
 
 

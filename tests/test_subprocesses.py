@@ -5,7 +5,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 from robot.subprocesses import terminate
 
@@ -25,9 +24,22 @@ def test_a_process_that_stops_on_sigterm_is_not_killed():
 def test_a_process_that_ignores_sigterm_is_killed_after_the_timeout():
     process = subprocess.Popen([sys.executable, "-c", IGNORES_SIGTERM], stdout=subprocess.PIPE)
     assert process.stdout.readline() == b"ready\n"  # its SIGTERM handler is in place
-    started = time.monotonic()
+    waits: list[tuple[float | None, object]] = []
+    real_wait = process.wait
+
+    def wait(timeout=None):  # a spy: what terminate waited for, and how each wait ended
+        try:
+            code = real_wait(timeout)
+        except subprocess.TimeoutExpired:
+            waits.append((timeout, "timed out"))
+            raise
+        waits.append((timeout, code))
+        return code
+
+    process.wait = wait
     assert terminate(process, timeout=0.3) == -signal.SIGKILL
-    assert time.monotonic() - started >= 0.3
+    # the clean stop was given the whole timeout (the wait for it ran out), then SIGKILL
+    assert waits == [(0.3, "timed out"), (0.3, -signal.SIGKILL)]
     process.stdout.close()
 
 

@@ -74,10 +74,38 @@ def test_summary_counts_misses_clamps_and_period_error(tmp_path):
     assert summary.clamps == {"HeadYaw": {"non_finite": 10}, "HeadPitch": {"position_limit": 10}}
     assert summary.period_error_max == pytest.approx(0.002)
     assert summary.period_error_p50 == pytest.approx(0.0, abs=1e-12)
+    # np.percentile (linear): of the 9 intervals, 7 are exact and the two around the late
+    # tick 11 are 2 ms off; the 99th percentile sits at 0.99 * 8 = 7.92 in the sorted
+    # errors, between the two 2 ms ones.
+    assert summary.period_error_p99 == pytest.approx(0.002)
+    # lateness: 9 ticks on time, tick 11 2 ms late; 0.99 * 9 = 8.91 -> 0.91 * 2 ms.
+    assert summary.lateness_p99 == pytest.approx(0.00182)
     assert summary.duration == pytest.approx(0.12)
     assert summary.rate_hz == pytest.approx(9 / 0.12)
     assert summary.events == {"stale": 1}
     assert summary.modes == {"run": 10}
+
+
+def test_summary_percentiles_of_a_ramp_of_errors(tmp_path):
+    """101 intervals off by 0, 0.01, ..., 1 ms: p50, p99 and max are three distinct values."""
+    path = tmp_path / "ramp.telemetry"
+    clock = Clock()
+    period = 0.01
+    stand = NAO_V6.posture("StandInit")
+    with TelemetryWriter(path, JOINT_NAMES, 100.0, clock=clock) as writer:
+        offset = 0.0
+        for k in range(102):
+            clock.now = k * period + offset
+            late = k * 1e-4  # lateness of tick k: 0, 0.1, ..., 10.1 ms
+            writer.command(clock.now, k, clock.now - late, period, "run", stand, stand, [])
+            offset += k * 1e-5  # the interval after tick k is k * 0.01 ms too long
+    summary = summarize(read_telemetry(path))
+    # np.percentile (linear) of 0, 1e-5, ..., 100e-5: the q-th percentile is q * 1e-5.
+    assert summary.period_error_p50 == pytest.approx(50e-5, abs=1e-9)
+    assert summary.period_error_p99 == pytest.approx(99e-5, abs=1e-9)
+    assert summary.period_error_max == pytest.approx(100e-5, abs=1e-9)
+    # lateness 0, 1e-4, ..., 101e-4 (102 ticks): 0.99 * 101 = 99.99 -> 99.99e-4.
+    assert summary.lateness_p99 == pytest.approx(99.99e-4, abs=1e-9)
 
 
 CHILD = textwrap.dedent(

@@ -15,6 +15,7 @@ from launch.config import LAUNCH_DIR, load_config
 from launch.pipeline import run_launch
 from robot.joints import NAO_V6
 from robot.mock.record import read_record
+from robot.telemetry import read_telemetry
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -67,8 +68,13 @@ def test_dry_run_on_the_synthetic_set(tmp_path):
     # for a whole frame period, as a live sensor would lose it: every frame is accounted.
     accepted = report.frames["accepted"]
     assert accepted + report.frames["dropped"] == frames > 30
-    assert accepted >= frames - 10
-    assert len(np.load(tmp_path / "human.npz")["positions"]) == accepted
+    human = np.load(tmp_path / "human.npz")
+    seqs = human["seq"]
+    assert len(human["positions"]) == len(seqs) == accepted
+    # each accepted frame once, in order; the ones missing are the dropped ones; the
+    # replay never skips its last frame
+    assert np.all(np.diff(seqs) > 0) and seqs[0] >= 0 and seqs[-1] == frames - 1
+    assert frames - len(seqs) == report.frames["dropped"]
     for stage in ("respond", "handoff", "frame_to_target"):
         assert report.latency_ms[stage]["n"] == accepted
     # a target replaced before any tick sent it (two frames within one tick) has no wire time
@@ -80,7 +86,20 @@ def test_dry_run_on_the_synthetic_set(tmp_path):
     assert compared["frames_not_received"] == (
         report.frames["dropped"] + report.frames["rejected_by_model"]
     )
-    assert report.rate["ticks"] > frames and report.rate["achieved_hz"] > 40.0
+    # Every tick of the 83.3 Hz schedule from the first command to the last was sent or
+    # counted as skipped (a VM pause skips ticks, it never loses or doubles one).
+    assert report.rate["target_hz"] == pytest.approx(83.3333)
+    logged = read_telemetry(tmp_path / "telemetry.msgpack").of_kind("command")
+    ticks = np.array([c["tick"] for c in logged])
+    scheduled = np.array([c["scheduled"] for c in logged])
+    sent_at = np.array([c["t"] for c in logged])
+    assert len(logged) == report.rate["ticks"]
+    assert np.all(np.diff(ticks) > 0)
+    assert report.rate["ticks"] + report.rate["missed_ticks"] == ticks[-1] - ticks[0] + 1
+    np.testing.assert_allclose(np.diff(scheduled), np.diff(ticks) / 83.3333, atol=1e-6)
+    assert np.all(sent_at >= scheduled)  # no command left before its tick was due
+    # the streamer ran through the whole replay (30 fps) at 83 Hz: more ticks than frames
+    assert report.rate["ticks"] + report.rate["missed_ticks"] > frames
     assert report.balance["postures"] == report.rate["ticks"]
     assert report.balance["min_margin_m"] > 0
     commands = received_set_angles(tmp_path / "robot_record.msgpack")

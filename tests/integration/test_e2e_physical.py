@@ -138,10 +138,13 @@ def test_a_robot_that_does_not_answer_fails_the_run_within_the_call_timeout(
             "latency", {"seconds": 5.0, "methods": ["ALMotion.getMotionCycleTime"]}
         )
     config = _config(robot.url, port, ["robot.call_timeout_s=0.3"])
-    started = time.monotonic()
-    with pytest.raises(PipelineError, match="robot preparation failed"):
+    # The configured 0.3 s call timeout ended the call, not the 5 s the robot takes.
+    with pytest.raises(
+        PipelineError,
+        match=r"^robot preparation failed: .* did not answer ALMotion\.getMotionCycleTime"
+        r" within 0\.3 s",
+    ):
         run_launch(config, out_dir=tmp_path, log=lambda _: None)
-    assert time.monotonic() - started < 10.0
     assert _motion_calls(robot) == []
 
 
