@@ -243,6 +243,7 @@ def spawn_shim_process(
             line = lines.get(timeout=timeout)
             if line is None:
                 process.wait(timeout)
+                process.stdout.close()  # read to its end: the shim is gone
                 log = log_path.read_text(errors="replace")
                 if log_dir is None:
                     log_path.unlink(missing_ok=True)
@@ -256,6 +257,7 @@ def spawn_shim_process(
     except queue.Empty:
         process.kill()
         process.wait(timeout)
+        process.stdout.close()
         if log_dir is None:
             log_path.unlink(missing_ok=True)
         raise RobotTimeoutError(
