@@ -60,7 +60,9 @@ def open_robot(config: LaunchConfig, out_dir: Path, log: Log = _quiet) -> Iterat
         if r.target == "mock":
             from robot.mock.server import spawn_mock_process
 
-            mock = spawn_mock_process(record=out_dir / "robot_record.msgpack")
+            # Its log goes with the run's records (and nothing is left in the temporary
+            # folder, not even after a kill -9 of the run).
+            mock = spawn_mock_process(record=out_dir / "robot_record.msgpack", log_dir=out_dir)
             url = mock.url
             log(f"simulated NAO started at {url} (its record: {out_dir / 'robot_record.msgpack'})")
         else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 import signal
 import subprocess
 import sys
@@ -55,12 +56,13 @@ def test_sigterm_mid_run_blends_to_stand_init(tmp_path):
 
 def test_a_killed_run_keeps_every_frame_it_handled_and_its_mock_stops(tmp_path):
     import glob
-    import shutil
+    import tempfile
 
     from launch.human_record import read_human_record
     from robot.mock.record import read_record
 
-    mock_dirs = set(glob.glob("/tmp/nao-duet-mock-*"))
+    mock_dirs_pattern = str(pathlib.Path(tempfile.gettempdir()) / "nao-duet-mock-*")
+    mock_dirs = set(glob.glob(mock_dirs_pattern))
     cmd = [sys.executable, "-m", "launch.cli", "run", "launch/dry_run.toml"]
     cmd += ["--out", str(tmp_path), "--set", "model.epochs=5", "--set", "report.animation=false"]
     cmd += ["--set", "human.replay_speed=0.25", "--set", "streamer.warmup_s=0.5"]
@@ -83,8 +85,9 @@ def test_a_killed_run_keeps_every_frame_it_handled_and_its_mock_stops(tmp_path):
         time.sleep(0.1)
     assert _processes_mentioning(robot_record) == []
     assert read_record(robot_record).truncated_bytes == 0
-    for d in set(glob.glob("/tmp/nao-duet-mock-*")) - mock_dirs:
-        shutil.rmtree(d, ignore_errors=True)
+    # Its log is with the run's records, and it left no temporary folder behind.
+    assert "the process that started it is gone" in (tmp_path / "mock-robot.log").read_text()
+    assert set(glob.glob(mock_dirs_pattern)) - mock_dirs == set()
 
 
 def _processes_mentioning(text):
