@@ -219,6 +219,13 @@ def train_model(config: LaunchConfig, data: PreparedData, log: Log = _quiet) -> 
     retargeter = retargeter_for(config)
     mode = config.run.mode
     cfg = model_config(config)
+    if config.model.kind == "fnn" and config.model.val_fraction == 0:
+        # trainlm stops early on validation data; without it, it runs to its epoch or time
+        # limit (measured on the dry run: 44-2805 % of the response, 48-69 % with 0.15).
+        log(
+            "warning: model.val_fraction = 0 leaves the FNN's trainlm no early stopping, and"
+            " it overfits; set model.val_fraction (e.g. 0.15)"
+        )
     info: dict[str, Any] = {
         "mode": mode,
         "net": config.model.kind,

@@ -296,3 +296,14 @@ def test_live_result_realigns_columns_an_interrupt_cut_short():
     result.realign()
     assert result.frames == 3
     assert [len(c) for c in (result.human, result.seqs, result.targets)] == [3, 3, 3]
+
+
+@pytest.mark.parametrize(("val_fraction", "warned"), [(0.0, True), (0.15, False)])
+def test_an_fnn_without_validation_data_is_warned_about(val_fraction, warned):
+    from launch.pipeline import train_model
+
+    model = {"kind": "fnn", "val_fraction": val_fraction, "epochs": 2}
+    config = build_config({"run": {"mode": "character"}, "model": model})
+    lines: list[str] = []
+    train_model(config, prepare_data(config), log=lines.append)
+    assert any("val_fraction = 0 leaves the FNN" in line for line in lines) == warned
