@@ -499,7 +499,9 @@ def save_model(
             "metadata": model.metadata,
         }
         json_path.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
-    except OSError as exc:
+    except (OSError, safetensors.SafetensorError) as exc:
+        # safetensors writes through a temporary file of its own and reports an unwritable
+        # folder (e.g. under /proc) as a SafetensorError, not an OSError.
         raise ModelFileError(f"cannot save model to {json_path}: {exc}") from exc
     return json_path, tensor_path
 

@@ -308,8 +308,11 @@ def _check_value(key: str, value: Any, f: dataclasses.Field) -> Any:
     return value
 
 
-def _tcp_url_problem(url: str) -> str:
-    """Why ``url`` is not a ``tcp://HOST:PORT`` URL (as the robot client reads it), or ``""``."""
+def tcp_url_problem(url: str) -> str:
+    """Why ``url`` is not a ``tcp://HOST:PORT`` URL (as the robot client reads it), or ``""``.
+
+    The one check of a robot URL: ``robot.url`` here, ``nao-duet stream --robot``.
+    """
     if not url.startswith("tcp://"):
         return "the scheme must be tcp://"
     parts = urlsplit(url)
@@ -329,9 +332,13 @@ def _tcp_url_problem(url: str) -> str:
 
 
 def _check_consistency(config: LaunchConfig) -> None:
-    """Rules that span keys."""
+    """Rules that span keys (and values no single range check can refuse)."""
+    if not config.run.out.strip():
+        raise ConfigError(
+            "run.out", "must name the output folder (e.g. 'out/dry-run'), got an empty string"
+        )
     if config.robot.target == "url":
-        problem = _tcp_url_problem(config.robot.url)
+        problem = tcp_url_problem(config.robot.url)
         if problem:
             raise ConfigError(
                 "robot.url", f"expected tcp://HOST:PORT, got {config.robot.url!r}: {problem}"
@@ -393,6 +400,18 @@ def build_config(raw: Mapping[str, Any], source: Path | None = None) -> LaunchCo
         raise ConfigError("", f"a launch config is a table of sections, got {type(raw).__name__}")
     sections: dict[str, Any] = {}
     for name, table in raw.items():
+        if name not in SECTIONS and not isinstance(table, Mapping):
+            owners = [
+                f"[{s}]"
+                for s, kind in SECTIONS.items()
+                if name in {f.name for f in dataclasses.fields(kind)}
+            ]
+            hint = f" ({name} is a key of {' and '.join(owners)})" if owners else ""
+            raise ConfigError(
+                name,
+                "a top-level key outside any section: every key belongs under a [section]"
+                f" header{hint}; sections: {', '.join(SECTIONS)}",
+            )
         if name not in SECTIONS:
             raise ConfigError(name, f"unknown section; known sections: {', '.join(SECTIONS)}")
         if not isinstance(table, Mapping):

@@ -47,7 +47,7 @@ from launch.live import (
     interruption,
     warm_up,
 )
-from launch.report import LatencyRecorder, RunReport
+from launch.report import HUMAN_INPUT_FILE, LatencyRecorder, RunReport, write_human_input
 from launch.robot_link import (
     RobotLink,
     leave_safe,
@@ -526,15 +526,11 @@ def run_launch(
     report.latency_ms = latency.summary()
     if corrupt is not None:
         report.safety_test.update(corrupt.summary())
-    if len(result.human):  # first: what the pipeline received, replayable with `publish`
-        np.savez(
-            out / "human.npz",
-            positions=np.asarray(result.human),
-            fps=data.fps,
-            seq=np.asarray(result.seqs),
-            rejected=~np.asarray(result.answered),
-        )
-        report.artefacts["human_input"] = str(out / "human.npz")
+    # First: what the pipeline received, replayable with `publish` (zero frames too, for a
+    # run interrupted before the first one: the last run's file must not stand in for it).
+    write_human_input(out / HUMAN_INPUT_FILE, result.human, data.fps, result.seqs, result.answered)
+    report.artefacts["human_input"] = str(out / HUMAN_INPUT_FILE)
+    if len(result.human):
         report.artefacts["human_record"] = str(out / "human_record.msgpack")
     report.artefacts["telemetry"] = str(telemetry_path)
     if link.simulated:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from array import array
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -205,6 +206,36 @@ class RunReport:
         lines.extend(f"  warning: {text}" for text in self.warnings)
         lines.extend(f"  FAILURE: {reason}" for reason in self.failures)
         return lines
+
+
+HUMAN_INPUT_FILE = "human.npz"
+"""The human input of a run as received (``nao-duet publish`` replays it)."""
+
+
+def write_human_input(
+    path: str | Path,
+    positions: Any,
+    fps: float,
+    seq: Any,
+    answered: Any,
+) -> Path:
+    """Write ``human.npz``: ``positions`` (T, 15, 3) [m], ``fps`` [Hz], ``seq`` (T,) int64
+    and ``rejected`` (T,) bool (frames the model did not answer).
+
+    Zero frames give the same keys and dtypes with T = 0 (a run interrupted before its
+    first frame). Written to a temporary file and renamed, so a reader never sees half.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(
+        tmp,
+        positions=np.asarray(positions, dtype=np.float64).reshape(-1, 15, 3),
+        fps=np.float64(fps),
+        seq=np.asarray(seq, dtype=np.int64).reshape(-1),
+        rejected=~np.asarray(answered, dtype=bool).reshape(-1),
+    )
+    os.replace(tmp, path)
+    return path
 
 
 _FRAME_KEYS = ("accepted", "received", "late", "dropped", "duplicate", "malformed", "invalid")

@@ -134,6 +134,11 @@ def _read_csv(path: Path, table: JointTable) -> TargetTrajectory:
 
 
 def _read_npz(path: Path, table: JointTable) -> TargetTrajectory:
+    if not zipfile.is_zipfile(path):  # np.load would report it as pickled data
+        raise TargetFileError(
+            f"cannot read {path} as NPZ: it is not an .npz file (not a zip archive;"
+            " numpy.savez writes one)"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -142,6 +147,8 @@ def _read_npz(path: Path, table: JointTable) -> TargetTrajectory:
     names = _check_columns(path, list(arrays), table)
     lengths = set()
     for key, arr in arrays.items():
+        if not isinstance(arr, np.ndarray):  # a zip member that is not an .npy array
+            raise TargetFileError(f"{path}: member {key!r} is not a numpy array (.npy)")
         if arr.ndim != 1:
             raise TargetFileError(f"{path}: column {key!r} must be 1-D, got shape {arr.shape}")
         if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):

@@ -106,24 +106,6 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
-def test_missing_output_folder_is_named(tmp_path, capsys):
-    code = main(
-        [
-            "train",
-            "--synthetic",
-            "--interaction",
-            "punching",
-            "--model",
-            "fnn",
-            "--out",
-            str(tmp_path / "no" / "m"),
-            "--quiet",
-        ]
-    )
-    assert code == 2
-    assert "does not exist" in capsys.readouterr().err
-
-
 def test_shortcut_default_and_the_papers_plain_net(tmp_path, capsys):
     _, default = _train(tmp_path, "default", "--model", "fnn", "--epochs", "3")
     assert "shortcut blend" in capsys.readouterr().out

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
 from typing import Any
 
 from interaction.baselines import LinearBaseline
@@ -100,9 +101,12 @@ def _split(model: Any, args: argparse.Namespace) -> tuple[list[Recording], list[
         candidates = []
         for interaction in interactions:
             candidates += load_dataset(args.data, interaction, datasets, fps=fps)
-        test = [r for r in candidates if r.source not in trained]
-        train = load_dataset(args.data, fps=fps, sources=trained_on)
     except InteractionError as exc:
+        raise CliError(str(exc)) from exc
+    test = [r for r in candidates if r.source not in trained]
+    try:
+        train = load_dataset(args.data, fps=fps, sources=trained_on)
+    except InteractionError as exc:  # the folder reads: a training recording is the problem
         raise CliError(f"{exc} (the baselines need the model's training recordings)") from exc
     wanted = {r.interaction for r in candidates} or set(interactions)
     train = [r for r in train if r.interaction in wanted]
@@ -219,6 +223,27 @@ def _print_table(report: dict[str, Any]) -> None:
         )
 
 
+def _check_compared(other: Any, path: str, test: list[Recording]) -> None:
+    """Refuse a ``--compare`` model trained on other interactions than the held-out set's."""
+    metadata = getattr(other, "metadata", {}) or {}
+    trained = metadata.get("interactions")
+    wanted = sorted({r.interaction for r in test})
+    if not trained:
+        print(
+            f"nao-duet evaluate: warning: --compare {path}: the model does not list its"
+            f" interactions; it is scored on {', '.join(wanted)} anyway",
+            file=sys.stderr,
+        )
+        return
+    missing = [i for i in wanted if i not in trained]
+    if missing:
+        raise CliError(
+            f"--compare {path}: the model was trained on {', '.join(trained)}, not"
+            f" {', '.join(missing)} (the held-out recordings' interaction; choose it with"
+            " --interaction)"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print the report (JSON with ``--json``)."""
     if not pathlib.Path(args.data).is_dir():
@@ -226,12 +251,16 @@ def run(args: argparse.Namespace) -> int:
     model = _load_model(args.model)
     plots_folder = _plots_folder(args.plots) if args.plots else None
     train, test = _split(model, args)
+    others = []
+    for path in args.compare:  # all loaded and checked before the (slow) scoring
+        other = _load_model(path)
+        _check_compared(other, path, test)
+        others.append((path, other))
     try:
         report = evaluate(model, train, test, linear=_linear_factory(model))
         models = {_label(model, args.model): model}
         compare = {}
-        for path in args.compare:
-            other = _load_model(path)
+        for path, other in others:
             label = _label(other, path)
             if label in models:
                 label = f"{label} ({pathlib.Path(path).stem})"

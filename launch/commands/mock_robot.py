@@ -6,6 +6,7 @@ Connect with ``robot.Session().connect("tcp://HOST:PORT")``. Stops on SIGINT or 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -25,7 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=9559, help="TCP port, 0 = any (default 9559)")
     parser.add_argument("--port-file", type=Path, help="write the listening port to this file")
-    parser.add_argument("--record", type=Path, help="append every received call to this file")
+    parser.add_argument(
+        "--record",
+        type=Path,
+        help="append every received call to this file (a new file, or a record an earlier"
+        " mock-robot wrote; any other existing file is refused)",
+    )
     parser.add_argument("--cycle", type=float, default=0.012, help="simulation cycle [s]")
     parser.add_argument(
         "--velocity-tolerance", type=float, default=0.025, help="velocity-check slack [s]"
@@ -57,6 +63,17 @@ def _positive(name: str, value: float) -> None:
         raise CliError(f"{name} must be a positive number, got {value}")
 
 
+def _write_port_file(path: Path, port: int) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(f"{port}\n")
+        os.replace(tmp, path)  # atomic: a reader never sees a partial port
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+
+
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM."""
     from robot.mock.record import RecordError
@@ -73,6 +90,14 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--log-capacity must be >= 1, got {args.log_capacity}")
     if args.max_message_size < 1024:
         raise CliError(f"--max-message-size must be >= 1024 bytes, got {args.max_message_size}")
+    if args.port_file is not None:
+        # Checked before listening: a port file that cannot be written must not leave a
+        # server running that nobody can find.
+        folder = args.port_file.parent
+        if not folder.is_dir():
+            raise CliError(f"--port-file folder {folder} does not exist")
+        if args.port_file.is_dir():
+            raise CliError(f"--port-file {args.port_file} is a folder")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
         mock = serve_mock(
@@ -96,9 +121,14 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if args.port_file:
-        tmp = args.port_file.with_name(args.port_file.name + ".tmp")
-        tmp.write_text(f"{mock.port}\n")
-        os.replace(tmp, args.port_file)  # atomic: a reader never sees a partial port
+        try:
+            _write_port_file(args.port_file, mock.port)
+        except OSError as exc:
+            mock.stop()
+            raise CliError(
+                f"cannot write --port-file {args.port_file}: {exc.strerror or exc}"
+                " (the server was stopped)"
+            ) from exc
     print(f"mock NAO listening on {mock.url}", flush=True)
     parent = os.getppid()
     try:

@@ -5,8 +5,8 @@ FILE is one of:
 * a ``.npz`` with ``positions`` (T, 15, 3) in metres, canonical joint order
   (:data:`interaction.layouts.HUMAN_JOINTS`), and ``fps`` (every ``nao-duet run`` writes
   its human input as ``human.npz``);
-* an SBU ``skeleton_pos.txt`` (``--person P1`` or ``P2``; 15 fps), a K3HI ``.mat``
-  (15 fps) or a CMU ``.bvh`` (its own rate);
+* an SBU ``skeleton_pos.txt`` (``--person P1`` or ``P2``; {sbu:g} fps), a K3HI ``.mat``
+  ({k3hi:g} fps) or a CMU ``.bvh`` (its own rate);
 * ``synthetic``: the built-in sparring set's attacker (``--interaction``, ``--height``).
 
 The stream format is :mod:`launch.stream_format`; the publisher binds (``--endpoint``) and
@@ -18,15 +18,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from interaction.datasets import NATIVE_FPS
 from interaction.exceptions import InteractionError
 from launch.cli import CliError
 from launch.exceptions import LaunchError
 from launch.publisher import FaultPlan, SkeletonPublisher, publish_recording
 from launch.stream_format import coordinate_problem
+
+if __doc__:  # (None under python -OO)
+    __doc__ = __doc__.format(**NATIVE_FPS)  # the rates the readers below use
 
 NAME = "publish"
 HELP = "replay a recording onto the live skeleton stream (ZeroMQ PUB)"
@@ -47,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=10.0,
         metavar="S",
-        help="wait up to S seconds for a subscriber before sending (0: do not wait)",
+        help="wait up to S seconds for a subscriber before sending (0: do not wait; default 10)",
     )
     for fault in ("drop", "duplicate", "malformed", "reorder"):
         parser.add_argument(
@@ -80,6 +85,10 @@ def _read_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
             raise CliError(f"{path}: no such file")
         suffix = path.suffix.lower()
         if suffix == ".npz":
+            if not zipfile.is_zipfile(path):  # np.load would call it pickled data
+                raise CliError(
+                    f"{path}: is not an .npz file (not a zip archive; numpy.savez writes one)"
+                )
             with np.load(path, allow_pickle=False) as data:
                 if "positions" not in data or "fps" not in data:
                     raise CliError(f"{path}: an .npz needs 'positions' (T, 15, 3) and 'fps'")
@@ -101,7 +110,7 @@ def _read_person(args: argparse.Namespace) -> tuple[np.ndarray, float]:
             from interaction.bvh import load_bvh
 
             return datasets.read_cmu_bvh(path), 1.0 / load_bvh(path).frame_time
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise CliError(f"{path}: cannot read: {exc}") from None
     except (LaunchError, InteractionError) as exc:
         raise CliError(f"{args.file}: {exc}") from None
@@ -114,6 +123,8 @@ def _checked(
     """Refuse what subscribers would count as malformed, before anything is sent
     (``fps_name``: where the rate came from, if not from the file)."""
     positions = np.asarray(positions, dtype=float)
+    if positions.shape[:1] == (0,) and positions.shape[1:] == (15, 3):
+        raise CliError(f"{name}: no frames to publish (it holds 0 frames)")
     if positions.ndim != 3 or positions.shape[1:] != (15, 3) or len(positions) == 0:
         raise CliError(f"{name}: positions must be (T, 15, 3) with T >= 1, got {positions.shape}")
     if not (math.isfinite(fps) and fps > 0):
@@ -126,6 +137,11 @@ def _checked(
 
 def run(args: argparse.Namespace) -> int:
     """Publish FILE; prints what was sent as JSON."""
+    wait = args.wait_subscriber
+    if not (math.isfinite(wait) and wait >= 0):
+        raise CliError(
+            f"--wait-subscriber must be a number of seconds >= 0 (0: do not wait), got {wait}"
+        )
     positions, fps = load_person(args)
     try:
         faults = FaultPlan(

@@ -55,11 +55,11 @@ def run(args: argparse.Namespace) -> int:
     # Paths go into the config as they are: pasted into TOML text, a backslash or a
     # quote in them would be read as an escape.
     values = {}
-    if args.data:
-        if not Path(args.data).is_dir():
-            raise CliError(f"--data {args.data}: no such folder")
+    if args.data is not None:
+        if not args.data or not Path(args.data).is_dir():
+            raise CliError(f"--data {args.data!r}: no such folder")
         values["data.dataset"] = args.data
-    if args.out:
+    if args.out is not None:  # an empty --out is refused by the config's run.out check
         values["run.out"] = args.out
     try:
         config = load_config(args.config, args.overrides, values)

@@ -12,6 +12,7 @@ Prints a JSON summary (rate, period error, misses, clamps per joint) on stdout.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -32,7 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--robot", default="tcp://127.0.0.1:9559", help="tcp://HOST:PORT of the shim or mock"
     )
-    parser.add_argument("--rate", type=float, default=1 / 0.012, help="stream rate [Hz]")
+    low, high = _rate_range()
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=1 / 0.012,
+        help=f"stream rate [Hz], in ({low:g}, {high:g}] (default 83.3, NAO V6's 12 ms cycle)",
+    )
     parser.add_argument(
         "--telemetry", type=Path, default=Path("stream.telemetry"), help="telemetry file"
     )
@@ -68,8 +75,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _rate_range() -> tuple[float, float]:
+    """The launch config's range of ``streamer.rate_hz`` (exclusive low, inclusive high) [Hz]."""
+    from launch.config import StreamerSection
+
+    meta = next(f.metadata for f in dataclasses.fields(StreamerSection) if f.name == "rate_hz")
+    return float(meta["gt"]), float(meta["le"])
+
+
 def _check(args: argparse.Namespace) -> None:
-    for name in ("rate", "heartbeat_timeout", "estop_wait", "stale_after", "blend", "timeout"):
+    from launch.config import tcp_url_problem
+
+    low, high = _rate_range()
+    if not (math.isfinite(args.rate) and low < args.rate <= high):
+        raise CliError(
+            f"--rate must be in ({low:g}, {high:g}] Hz (as streamer.rate_hz), got {args.rate:g}"
+        )
+    for name in ("heartbeat_timeout", "estop_wait", "stale_after", "blend", "timeout"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
             raise CliError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
@@ -77,8 +99,9 @@ def _check(args: argparse.Namespace) -> None:
         raise CliError(f"--margin must be >= 0 rad, got {args.margin}")
     if not (math.isfinite(args.velocity_scale) and 0 < args.velocity_scale <= 1):
         raise CliError(f"--velocity-scale must be in (0, 1], got {args.velocity_scale}")
-    if not args.robot.startswith("tcp://"):
-        raise CliError(f"--robot must be tcp://HOST:PORT, got {args.robot!r}")
+    problem = tcp_url_problem(args.robot)
+    if problem:
+        raise CliError(f"--robot must be tcp://HOST:PORT, got {args.robot!r}: {problem}")
 
 
 def run(args: argparse.Namespace) -> int:

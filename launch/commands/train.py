@@ -12,6 +12,7 @@ The same ``--seed`` gives the same model.
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 
@@ -30,7 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--interaction", required=True, help="e.g. punching or kicking")
     parser.add_argument("--model", required=True, choices=("fnn", "rnn"), help="net kind")
-    parser.add_argument("--out", required=True, help="output MODEL (writes .json + .safetensors)")
+    parser.add_argument(
+        "--out",
+        required=True,
+        help="output MODEL, a file stem such as models/punch_fnn (writes MODEL.json +"
+        " MODEL.safetensors; a missing folder is created)",
+    )
     parser.add_argument("--datasets", help="comma-separated datasets to use (e.g. sbu,k3hi)")
     parser.add_argument(
         "--sources", nargs="+", metavar="SOURCE", help="train only on these recording ids"
@@ -100,6 +106,31 @@ def _recordings(args: argparse.Namespace):
     return recordings
 
 
+def _output_stem(text: str) -> pathlib.Path:
+    """``--out`` as a file stem: not a folder, not ending with a path separator (pathlib
+    would drop it and write ``models.json`` next to ``models/``)."""
+    seps = tuple(s for s in (os.sep, os.altsep, "/") if s)
+    out = pathlib.Path(text)
+    if not text or text.endswith(seps) or out.is_dir():
+        what = "ends with a path separator" if text.endswith(seps) else "names a folder"
+        raise CliError(
+            f"--out {text!r} {what}: give a file stem such as models/punch_fnn"
+            " (it writes models/punch_fnn.json + models/punch_fnn.safetensors)"
+        )
+    return out
+
+
+def _make_folder(out: pathlib.Path) -> None:
+    """Create the folder of ``--out`` (before training, so a bad one fails fast)."""
+    folder = out.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # FileExistsError: a file is there; NotADirectoryError: below one
+        raise CliError(f"--out folder {folder} cannot be created: {exc.strerror or exc}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CliError(f"--out folder {folder} is not writable")
+
+
 def run(args: argparse.Namespace) -> int:
     """Train and save; prints where the model went and how training stopped."""
     from tqdm import tqdm
@@ -110,9 +141,7 @@ def run(args: argparse.Namespace) -> int:
     from interaction.train_br import BrConfig
     from interaction.train_lm import LmConfig
 
-    out = pathlib.Path(args.out)
-    if not out.parent.is_dir():
-        raise CliError(f"--out folder {out.parent} does not exist")
+    out = _output_stem(args.out)
     recordings = _recordings(args)
     try:
         config = ModelConfig(
@@ -132,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except InteractionError as exc:
         raise CliError(str(exc)) from exc
+    _make_folder(out)
     defaults = {"lm": LmConfig, "br": BrConfig, "adam": AdamConfig}
     default_epochs = defaults[config.resolved_trainer]().epochs
     bar = tqdm(

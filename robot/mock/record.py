@@ -33,15 +33,59 @@ class RecordError(RobotError):
     """A record file that cannot be written or read."""
 
 
+_FIRST_RECORD_BYTES = 1 << 20
+"""How much of an existing file :func:`check_appendable` reads to find its first record."""
+
+
+def check_appendable(path: str | Path) -> None:
+    """Refuse to append to an existing file that is not a record (a CSV, a model …).
+
+    A missing or empty file is fine; otherwise its first record must decode as a record
+    map, as :func:`read_record` expects. Only the file's beginning is read.
+
+    Raises:
+        RecordError: the path is a folder, cannot be read, or is not a record file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise RecordError(f"record file {path} is a folder")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_FIRST_RECORD_BYTES)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise RecordError(f"cannot read record file {path}: {exc.strerror}") from exc
+    if not head:
+        return
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True)
+    unpacker.feed(head)
+    try:
+        first = unpacker.unpack()
+    except (msgpack.OutOfData, ValueError, msgpack.UnpackException):  # cut short, or not msgpack
+        first = None
+    if not isinstance(first, dict) or "type" not in first:
+        raise RecordError(
+            f"record file {path} exists and is not a mock robot record (its first bytes are"
+            " not a record map): refusing to append to it; give a new file or a record"
+            " written by mock-robot"
+        )
+
+
 class RecordWriter:
     """Append records to ``path`` (created if missing, never truncated).
 
     Args:
-        path: the record file.
+        path: the record file: a new file, or one written by a :class:`RecordWriter`
+            before (anything else is refused, see :func:`check_appendable`).
+
+    Raises:
+        RecordError: the file cannot be opened, or exists and is not a record file.
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        check_appendable(self.path)
         try:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except OSError as exc:

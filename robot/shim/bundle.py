@@ -18,10 +18,12 @@ its pure-Python implementation, so no compiler is needed on the robot.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
 import tarfile
+import tempfile
 from pathlib import Path
 
 from robot.shim import JOINT_TABLE, SHIM_PROGRAM
@@ -89,9 +91,9 @@ def vendor_from_python(python: str, out: Path) -> None:
         shutil.copyfile(source / name, target / name)
 
 
-def build_bundle(out: Path, msgpack_sdist: Path | None = None, msgpack_from: str | None = None):
-    """Write the deploy folder ``out`` (created if missing); returns its path."""
-    out.mkdir(parents=True, exist_ok=True)
+def _write_bundle(
+    out: Path, msgpack_sdist: Path | None = None, msgpack_from: str | None = None
+) -> None:
     shutil.copyfile(SHIM_PROGRAM, out / SHIM_PROGRAM.name)
     shutil.copyfile(JOINT_TABLE, out / JOINT_TABLE.name)
     shutil.copyfile(CONTROL_SCRIPT, out / CONTROL_SCRIPT.name)
@@ -100,7 +102,62 @@ def build_bundle(out: Path, msgpack_sdist: Path | None = None, msgpack_from: str
         vendor_from_sdist(msgpack_sdist, out)
     if msgpack_from is not None:
         vendor_from_python(msgpack_from, out)
+
+
+def _move_into(built: Path, out: Path) -> None:
+    """Move every file of ``built`` into the existing folder ``out`` (same tree)."""
+    for entry in sorted(built.iterdir()):
+        if entry.is_dir():
+            (out / entry.name).mkdir(exist_ok=True)
+            _move_into(entry, out / entry.name)
+        else:
+            os.replace(entry, out / entry.name)
+
+
+def build_bundle(out: Path, msgpack_sdist: Path | None = None, msgpack_from: str | None = None):
+    """Write the deploy folder ``out`` (created if missing); returns its path.
+
+    The bundle is built in a temporary folder next to ``out`` and moved there only when
+    it is complete: a failure leaves ``out`` as it was (not created, or its files
+    untouched) and removes the folders it created.
+
+    Raises:
+        BundleError: a bad ``--msgpack-sdist``/``--msgpack-from``, or a folder that
+            cannot be written.
+    """
+    out = Path(out)
+    created = out.parent
+    while not created.parent.exists() and created.parent != created:
+        created = created.parent  # the top of the folders this call creates, if any
+    created_parents = not out.parent.exists()
+    work: Path | None = None
+    try:
+        if out.exists() and not out.is_dir():
+            raise BundleError(f"{out} exists and is not a folder")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+        _write_bundle(work, msgpack_sdist, msgpack_from)
+        if out.exists():
+            _move_into(work, out)
+        else:
+            work.chmod(0o755)  # mkdtemp makes it private; a bundle folder is not secret
+            os.replace(work, out)
+            work = None
+    except OSError as exc:
+        _clean_up(work, created if created_parents else None)
+        raise BundleError(f"cannot write the bundle {out}: {exc}") from exc
+    except BaseException:
+        _clean_up(work, created if created_parents else None)
+        raise
+    _clean_up(work, None)
     return out
+
+
+def _clean_up(work: Path | None, created: Path | None) -> None:
+    if work is not None:
+        shutil.rmtree(work, ignore_errors=True)
+    if created is not None:
+        shutil.rmtree(created, ignore_errors=True)
 
 
 def main(argv: list[str] | None = None) -> int:
