@@ -63,12 +63,14 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def as_angle_array(angles: object, where: str = "") -> np.ndarray:
+def as_angle_array(angles: object, where: str = "", *, infinite_ok: bool = False) -> np.ndarray:
     """``angles`` as a float array ``(..., 26)`` [rad] (no copy when it already is one).
 
     Args:
         angles: anything numpy converts to floats, last axis in JOINT_NAMES order.
         where: what the angles are (``"link_poses q"``), put in front of the message.
+        infinite_ok: accept +-inf (only NaN is refused): for projections into the limits,
+            which put an infinite angle on its limit.
 
     Raises:
         InvalidAnglesError: not numbers (strings, a ragged nesting), no last axis of 26
@@ -88,7 +90,14 @@ def as_angle_array(angles: object, where: str = "") -> np.ndarray:
             f"{prefix}joint angle arrays must end in {N_JOINTS} values in JOINT_NAMES order,"
             f" got shape {q.shape}"
         )
-    if not np.isfinite(q).all():
+    if infinite_ok:
+        if np.isnan(q).any():
+            bad = np.nonzero(np.isnan(q).reshape(-1, N_JOINTS).any(0))[0]
+            raise InvalidAnglesError(
+                f"{prefix}NaN cannot be projected into the limits; NaN in: "
+                + ", ".join(JOINT_NAMES[i] for i in bad)
+            )
+    elif not np.isfinite(q).all():
         raise InvalidAnglesError(f"{prefix}joint angles must be finite; {_not_finite(q)}")
     return q
 

@@ -18,7 +18,7 @@ from numbers import Real
 import numpy as np
 
 from ik.exceptions import InvalidAnglesError, NoSolutionFound
-from ik.model import N_JOINTS, NaoModel
+from ik.model import N_JOINTS, NaoModel, as_angle_array
 from robot.joints import JOINT_NAMES, NAO_V6
 
 _MASTER = NAO_V6.index(NAO_V6.hip_master)
@@ -41,24 +41,7 @@ def clip_to_limits(q: np.ndarray) -> np.ndarray:
     Raises:
         InvalidAnglesError: ``q`` not numbers, not ``(..., 26)``, or NaN anywhere.
     """
-    try:
-        q = np.asarray(q, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidAnglesError(
-            f"clip_to_limits q: joint angles must be numbers [rad] in an array (..., {N_JOINTS}),"
-            f" got {type(q).__name__} values numpy cannot read as floats: {exc}"
-        ) from None
-    if q.ndim == 0 or q.shape[-1] != N_JOINTS:
-        raise InvalidAnglesError(
-            f"clip_to_limits q: joint angle arrays must end in {N_JOINTS} values in JOINT_NAMES"
-            f" order, got shape {q.shape}"
-        )
-    if np.isnan(q).any():
-        bad = np.nonzero(np.isnan(q).reshape(-1, N_JOINTS).any(0))[0]
-        raise InvalidAnglesError(
-            "clip_to_limits q: NaN cannot be projected into the limits; NaN in: "
-            + ", ".join(JOINT_NAMES[i] for i in bad)
-        )
+    q = as_angle_array(q, "clip_to_limits q", infinite_ok=True)
     out = np.clip(q, NAO_V6.lower, NAO_V6.upper)
     for independent, dependent, table in _COUPLED:
         lo, hi = table.bounds(out[..., independent])

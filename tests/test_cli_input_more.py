@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import json
 import os
 import shutil
 import subprocess
@@ -14,16 +12,12 @@ import msgpack
 import numpy as np
 import pytest
 from test_evaluate_cli import _write_dataset
-from test_launch_pieces import FixedProducer, InterruptingSource
 
 import interaction.model
-import launch.pipeline as pipeline
 from interaction.datasets import NATIVE_FPS, load_dataset
 from interaction.model import ModelConfig, ModelFileError, fit_interaction_model, save_model
 from interaction.synthetic import sparring_set
 from launch.cli import main
-from launch.config import LaunchConfig
-from robot.joints import JOINT_NAMES
 from robot.mock.record import RecordError, RecordWriter
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -277,68 +271,3 @@ def test_the_record_writer_appends_to_its_own_records_and_empty_files(tmp_path):
     path.write_bytes(msgpack.packb([1, 2]))
     with pytest.raises(RecordError, match="not a mock robot record"):
         RecordWriter(path)
-
-
-# 15. an interrupted run before the first human frame
-
-
-@pytest.fixture
-def interrupted_before_the_first_frame(monkeypatch):
-    """run_launch with stand-ins for the model, robot and streamer; the live loop is real
-    and is interrupted (as by SIGTERM) before any frame."""
-    from launch.live import LiveLoop
-    from robot.telemetry import TelemetryWriter
-
-    class Neutral(FixedProducer):
-        def neutral(self):
-            return np.zeros(len(JOINT_NAMES))
-
-    class Sink:
-        superseded = 0
-
-        def set_target(self, angles):
-            pass
-
-    trained = pipeline.TrainedModel(
-        model=None, mode="robot", producer_factory=Neutral, info={"training_s": 0.0}
-    )
-    monkeypatch.setattr(pipeline, "train_model", lambda *a, **k: trained)
-
-    @contextlib.contextmanager
-    def robot(config, out, log):
-        yield pipeline.RobotLink(session=None, url="tcp://stand-in:1")
-
-    monkeypatch.setattr(pipeline, "open_robot", robot)
-    monkeypatch.setattr(pipeline, "open_estop", lambda *a: None)
-    monkeypatch.setattr(pipeline, "prepare_physical_robot", lambda *a: {})
-    monkeypatch.setattr(pipeline, "leave_safe", lambda *a: None)
-    monkeypatch.setattr(pipeline, "robot_record", lambda link: {})
-
-    def stream_live(config, link, producer, open_source, telemetry_path, latency, *rest, **kw):
-        TelemetryWriter(telemetry_path, JOINT_NAMES, 83.3).close()
-        source = InterruptingSource(open_source(), after=0)
-        return LiveLoop(producer, Sink(), latency).run(source), None, Sink(), source
-
-    monkeypatch.setattr(pipeline, "stream_live", stream_live)
-
-
-def test_a_run_interrupted_before_the_first_frame_writes_an_empty_human_npz(
-    interrupted_before_the_first_frame, tmp_path, capsys
-):
-    assert LaunchConfig().data.fps == 30.0
-    np.savez(tmp_path / "human.npz", positions=np.zeros((3, 15, 3)), fps=30.0)  # the last run's
-    args = ["run", "--out", str(tmp_path), "--set", "report.animation=false"]
-    assert main(args) == 130
-    with np.load(tmp_path / "human.npz") as human:
-        assert sorted(human.files) == ["fps", "positions", "rejected", "seq"]
-        assert human["positions"].shape == (0, 15, 3) and human["positions"].dtype == np.float64
-        assert human["seq"].shape == (0,) and human["seq"].dtype == np.int64
-        assert human["rejected"].shape == (0,) and human["rejected"].dtype == bool
-        assert float(human["fps"]) == 30.0
-    report = json.loads((tmp_path / "report.json").read_text())
-    assert report["frames"]["interrupted_by"] == "SIGTERM"
-    assert report["artefacts"]["human_input"] == str(tmp_path / "human.npz")
-    capsys.readouterr()
-    # publish reads it and says there is nothing to send
-    assert main(["publish", str(tmp_path / "human.npz"), "--wait-subscriber=0"]) == 2
-    assert "no frames to publish" in capsys.readouterr().err

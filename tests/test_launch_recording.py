@@ -48,6 +48,11 @@ class Sink:
 def offline_run(monkeypatch):
     """run_launch with the model, the robot and the streamer replaced by stand-ins; the
     live loop is real and is interrupted (as by SIGTERM) after 6 frames."""
+    return _offline(monkeypatch, after=6)
+
+
+def _offline(monkeypatch, after):
+    """The stand-ins of :func:`offline_run`, interrupted after ``after`` frames."""
     from robot.telemetry import TelemetryWriter
 
     trained = pipeline.TrainedModel(
@@ -69,7 +74,7 @@ def offline_run(monkeypatch):
         TelemetryWriter(telemetry_path, JOINT_NAMES, 83.3).close()
         replay = open_source()
         assert isinstance(replay, ReplaySource)
-        source = InterruptingSource(replay, after=6)
+        source = InterruptingSource(replay, after=after)
         result = LiveLoop(producer, Sink(), latency).run(source)
         return result, None, Sink(), source
 
@@ -208,3 +213,28 @@ def test_a_new_run_in_the_same_folder_starts_its_records_empty(tmp_path):
         (tmp_path / name).write_bytes(b"the last run's")
     assert pipeline._output_folder(tmp_path) == tmp_path
     assert not any((tmp_path / name).exists() for name in pipeline.APPEND_ONLY_RECORDS)
+
+
+def test_a_run_interrupted_before_the_first_frame_writes_an_empty_human_npz(
+    monkeypatch, tmp_path, capsys
+):
+    from launch.cli import main
+
+    _offline(monkeypatch, after=0)
+    assert LaunchConfig().data.fps == 30.0
+    np.savez(tmp_path / "human.npz", positions=np.zeros((3, 15, 3)), fps=30.0)  # the last run's
+    args = ["run", "--out", str(tmp_path), "--set", "report.animation=false"]
+    assert main(args) == 130
+    with np.load(tmp_path / "human.npz") as human:
+        assert sorted(human.files) == ["fps", "positions", "rejected", "seq"]
+        assert human["positions"].shape == (0, 15, 3) and human["positions"].dtype == np.float64
+        assert human["seq"].shape == (0,) and human["seq"].dtype == np.int64
+        assert human["rejected"].shape == (0,) and human["rejected"].dtype == bool
+        assert float(human["fps"]) == 30.0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["frames"]["interrupted_by"] == "SIGTERM"
+    assert report["artefacts"]["human_input"] == str(tmp_path / "human.npz")
+    capsys.readouterr()
+    # publish reads it and says there is nothing to send
+    assert main(["publish", str(tmp_path / "human.npz"), "--wait-subscriber=0"]) == 2
+    assert "no frames to publish" in capsys.readouterr().err

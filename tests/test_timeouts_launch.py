@@ -14,6 +14,7 @@ import threading
 
 import numpy as np
 import pytest
+from threads import HANG_GUARD_S, in_thread
 
 import launch.pipeline as pipeline
 from launch.config import LaunchConfig
@@ -21,23 +22,6 @@ from launch.exceptions import PipelineError
 from launch.robot_link import RobotLink, leave_safe, open_robot, prepare_physical_robot
 from robot.exceptions import RobotTimeoutError
 from robot.joints import NAO_V6
-
-HANG_GUARD_S = 10.0  # [s] only so that a broken timeout fails the test instead of hanging
-
-
-def in_thread(fn) -> tuple[threading.Thread, dict]:
-    """Run ``fn`` on a daemon thread; the box gets its ``result`` or ``error``."""
-    box: dict = {}
-
-    def target() -> None:
-        try:
-            box["result"] = fn()
-        except BaseException as exc:  # handed to the test
-            box["error"] = exc
-
-    thread = threading.Thread(target=target, daemon=True)
-    thread.start()
-    return thread, box
 
 
 def url_config(url: str, **robot) -> LaunchConfig:

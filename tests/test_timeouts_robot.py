@@ -15,6 +15,8 @@ import threading
 import numpy as np
 import pytest
 import serial
+from fake_clock import FakeClock
+from threads import HANG_GUARD_S, in_thread
 
 from robot.estop import SerialEStop
 from robot.exceptions import ConnectionLostError, RobotTimeoutError
@@ -22,25 +24,6 @@ from robot.joints import NAO_V6
 from robot.rpc_client import RpcClient
 from robot.session import Session
 from robot.streamer import MotionSink, Streamer, StreamerConfig
-from tests.fake_clock import FakeClock
-
-HANG_GUARD_S = 10.0  # [s] only so that a broken timeout fails the test instead of hanging
-
-
-def in_thread(fn) -> tuple[threading.Thread, dict]:
-    """Run ``fn`` on a daemon thread; the box gets its ``result`` or ``error``."""
-    box: dict = {}
-
-    def target() -> None:
-        try:
-            box["result"] = fn()
-        except BaseException as exc:  # handed to the test
-            box["error"] = exc
-
-    thread = threading.Thread(target=target, daemon=True)
-    thread.start()
-    return thread, box
-
 
 # ------------------------------------------------------------------ RpcClient send timeout
 
