@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+from threads import wait_until
 
 from robot import Session
 from robot.exceptions import ConnectionLostError
@@ -22,15 +23,6 @@ def mock():
     m = start_mock_in_thread()
     yield m
     m.stop()
-
-
-def wait_until(predicate, timeout: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def logged_methods(mock) -> list[str]:
@@ -72,7 +64,7 @@ def test_stop_ends_in_flight_motions_with_a_closed_connection(mock):
 
         mover = threading.Thread(target=move)
         mover.start()
-        assert wait_until(lambda: "ALMotion.angleInterpolation" in logged_methods(mock))
+        assert wait_until(lambda: "ALMotion.angleInterpolation" in logged_methods(mock), 30.0)
         # stop() on a thread, so a stop that waited for the hour-long motion fails the
         # test at the hang guard instead of hanging it
         stopper = threading.Thread(target=mock.stop)

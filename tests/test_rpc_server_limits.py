@@ -7,9 +7,9 @@ import pathlib
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
+from threads import wait_until
 
 from robot.exceptions import ConnectionLostError, RemoteError
 from robot.rpc_client import RpcClient
@@ -47,15 +47,6 @@ class HoldingHandler:
 
     def on_bad_input(self, peer, reason):
         self.bad.append(reason)
-
-
-def wait_until(predicate, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 @pytest.fixture

@@ -17,6 +17,7 @@ import sys
 import time
 
 import pytest
+from threads import wait_until
 
 from robot.exceptions import RemoteError
 from robot.joints import NAO_V6
@@ -57,15 +58,6 @@ def through_shim(qi_nao):
     sim.call("MockRobot.reset", [])
     with Session(timeout=20.0).connect(shim.url) as session:
         yield sim, session
-
-
-def wait_until(condition, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def test_angles_set_through_the_shim_arrive_in_the_simulation_over_qi(through_shim):

@@ -1,8 +1,9 @@
-"""Running a blocking call on a thread in tests of timeouts."""
+"""Threads and polling in tests: a blocking call on a thread, waiting for a condition."""
 
 from __future__ import annotations
 
 import threading
+import time
 
 HANG_GUARD_S = 10.0  # [s] only so that a broken timeout fails the test instead of hanging
 
@@ -20,3 +21,14 @@ def in_thread(fn) -> tuple[threading.Thread, dict]:
     thread = threading.Thread(target=target, daemon=True)
     thread.start()
     return thread, box
+
+
+def wait_until(condition, timeout: float = 10.0) -> bool:
+    """Poll ``condition`` every 10 ms until it holds (True) or ``timeout`` [s] passes
+    (its last answer). The timeout is a hang guard, not a measurement."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return bool(condition())
