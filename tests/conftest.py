@@ -42,3 +42,17 @@ def shared_reference() -> pathlib.Path:
         SHARED_REFERENCE.is_dir(), f"needs the NAO reference folder at {SHARED_REFERENCE}"
     )
     return SHARED_REFERENCE
+
+
+@pytest.fixture(scope="session")
+def py27() -> list[str]:
+    """The command of pyenv's Python 2.7.18 with msgpack (NAOqi 2.8's interpreter, for the
+    on-robot shim)."""
+    from robot.shim.harness import python27
+
+    command = python27()
+    require_resource(
+        command is not None,
+        "needs pyenv's Python 2.7.18 with msgpack (bash scripts/setup_peers.sh installs it)",
+    )
+    return command

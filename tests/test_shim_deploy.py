@@ -20,20 +20,9 @@ import pytest
 from robot.session import Session
 from robot.shim import JOINT_TABLE
 from robot.shim.bundle import BundleError, build_bundle
-from robot.shim.harness import python27
-from tests.conftest import REPO, require_resource
+from tests.conftest import REPO
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture(scope="module")
-def py27() -> list[str]:
-    command = python27()
-    require_resource(
-        command is not None,
-        "needs pyenv's Python 2.7.18 with msgpack (bash scripts/setup_peers.sh installs it)",
-    )
-    return command
 
 
 def free_port() -> int:

@@ -21,24 +21,14 @@ import pytest
 
 from robot.exceptions import RemoteError
 from robot.session import Session
-from robot.shim.harness import python27, spawn_shim_process
+from robot.shim.harness import spawn_shim_process
 from robot.wire import Notification, Request, Response, encode
-from tests.conftest import REPO, require_resource
+from tests.conftest import REPO
 
 pytestmark = pytest.mark.integration
 
 STANDIN_DIR = REPO / "tests" / "shim_py27"
 UNICODE_TEXT = b"Nao \xc3\xa9t\xc3\xa9 \xe2\x9c\x93".decode("utf-8")
-
-
-@pytest.fixture(scope="module")
-def py27() -> list[str]:
-    command = python27()
-    require_resource(
-        command is not None,
-        "needs pyenv's Python 2.7.18 with msgpack (bash scripts/setup_peers.sh installs it)",
-    )
-    return command
 
 
 def standin_env(log: Path, **extra: str) -> dict[str, str]:

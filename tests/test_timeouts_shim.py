@@ -26,7 +26,7 @@ from robot.exceptions import RemoteError, RobotError
 from robot.session import Session
 from robot.shim import SHIM_PROGRAM
 from robot.shim import nao_duet_shim as shim
-from robot.shim.harness import python27, shim_options, shim_url, spawn_shim_process
+from robot.shim.harness import shim_options, shim_url, spawn_shim_process
 from tests.conftest import REPO, require_resource
 
 pytestmark = pytest.mark.integration
@@ -229,16 +229,6 @@ if "ALProxy" in _hang:
 if "goToPosture" in _hang:
     _standin._Posture.goToPosture = lambda self, *args: time.sleep(60)
 """
-
-
-@pytest.fixture(scope="module")
-def py27() -> list[str]:
-    command = python27()
-    require_resource(
-        command is not None,
-        "needs pyenv's Python 2.7.18 with msgpack (bash scripts/setup_peers.sh installs it)",
-    )
-    return command
 
 
 def hanging_env(tmp_path: Path, hang: str) -> dict[str, str]:
