@@ -15,6 +15,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from threads import wait_for
 
 from robot.exceptions import ConnectionLostError, RemoteError, RobotConnectionError
 from robot.joints import NAO_V6
@@ -59,14 +60,6 @@ def forwarded(sim, method: str) -> list[list]:
 
 def violations(sim) -> list[dict]:
     return sim.call("MockRobot.getViolations", [0])
-
-
-def wait_for(condition, timeout: float = 10.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 def raw_socket(shim) -> socket.socket:

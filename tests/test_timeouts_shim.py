@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+from threads import wait_for
 
 from robot.exceptions import RemoteError, RobotError
 from robot.session import Session
@@ -34,14 +35,6 @@ pytestmark = pytest.mark.integration
 STANDIN = REPO / "tests" / "shim_py27" / "naoqi.py"
 CLIENT_TIMEOUT_S = 5.0  # the hang guard: the shim must answer before this
 LONG_CALL_TIMEOUT = "30"  # --call-timeout: far beyond the guard
-
-
-def wait_for(condition, timeout: float = 10.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 class HungNaoqi:

@@ -32,3 +32,10 @@ def wait_until(condition, timeout: float = 10.0) -> bool:
             return True
         time.sleep(0.01)
     return bool(condition())
+
+
+def wait_for(condition, timeout: float = 10.0, what: str = "condition") -> None:
+    """:func:`wait_until` that fails the test, naming ``what``, when ``condition`` does
+    not come to hold."""
+    if not wait_until(condition, timeout):
+        raise AssertionError(f"timed out waiting for {what}")
