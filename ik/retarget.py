@@ -812,10 +812,12 @@ class Retargeter:
             com_2d = np.einsum("ti,tci->tc", com_t, basis_t)
             margin_t = polygon.margin(pts, com_2d)
             margin[todo], com[todo], flat[todo] = margin_t, com_t, flat_t
-            # Shifting starts at the aim, not at the required margin: the shift needed
-            # is then zero where shifting starts, so a pose leaning a little further
-            # moves the feet a little (from the required margin it jumped ~10 mm).
-            short = (margin_t < cfg.margin + _BALANCE_AIM_M) & flat_t
+            # The first shift starts at the aim, not at the required margin: the shift
+            # needed is then zero where shifting starts, so a pose leaning a little
+            # further moves the feet a little (from the required margin it jumped ~10 mm).
+            # Later passes only for what still lacks the required margin.
+            wanted = cfg.margin + (_BALANCE_AIM_M if iteration == 0 else 0.0)
+            short = (margin_t < wanted) & flat_t
             if iteration == cfg.balance_iterations or not short.any():
                 break
             need = polygon.required_shift(pts[short], com_2d[short], cfg.margin + _BALANCE_AIM_M)
