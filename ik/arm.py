@@ -50,10 +50,6 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def _in_range(angle: float, lo: float, hi: float, previous: float | None) -> float:
     """``angle`` (any turn) as the angle in ``[lo, hi]`` that points the same way, if
     there is one (the range is narrower than a turn); otherwise the limit nearer
