@@ -3,7 +3,10 @@
 Prints JSON:
 
 * ``loading``: wall time to load a dataset folder's punching recordings (median and p99
-  over repeated runs, in ms) and the cost per recording;
+  over repeated runs, in ms) and the cost per recording; ``raw_read`` is the baseline,
+  planning from the manifest and reading the same files' bytes (no decoding), timed
+  alternately with the loads in the same run; ``median_ratio``/``p99_ratio`` compare the
+  load against it;
 * ``baselines``: for SBU and K3HI punching and kicking, the body-frame MPJPE in mm of the
   ``mean_pose``, ``time_mean`` and linear (ridge, 4-D position spaces, 3-frame actor
   window) baselines and the PCA reconstruction floor (positions,
@@ -29,7 +32,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from interaction.baselines import LinearBaseline  # noqa: E402
-from interaction.datasets import Recording, load_dataset  # noqa: E402
+from interaction.datasets import Recording, load_dataset, plan_dataset  # noqa: E402
 from interaction.evaluate import (  # noqa: E402
     ModelPredictor,
     fit_baselines,
@@ -122,20 +125,45 @@ def _unseen_participant_splits(recs: list[Recording]) -> dict[str, object]:
     return summary
 
 
-def _timing(data: pathlib.Path, runs: int) -> dict[str, float]:
-    times = []
-    count = 0
-    for _ in range(runs):
-        start = time.perf_counter()
-        count = len(load_dataset(data, interaction="punching"))
-        times.append(time.perf_counter() - start)
+def _raw_read(data: pathlib.Path, interaction: str) -> int:
+    """The baseline: plan the load and read its files' bytes (manifest included)."""
+    plan = plan_dataset(data, interaction)
+    size = len((data / "MANIFEST.tsv").read_bytes())
+    for entry in plan.entries:
+        for row in entry.rows:
+            size += len((data / row.path).read_bytes())
+    return size
+
+
+def _ms(times: list[float]) -> dict[str, float]:
     t = np.array(times) * 1000.0
+    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99))}
+
+
+def _timing(data: pathlib.Path, runs: int) -> dict[str, object]:
+    """Loads and raw reads of the punching files, alternated run by run."""
+    loads, reads = [], []
+    count = size = 0
+    for run in range(runs):
+        # Alternate which goes first, so neither always follows the other's cache state.
+        order = ("load", "read") if run % 2 == 0 else ("read", "load")
+        for what in order:
+            start = time.perf_counter()
+            if what == "load":
+                count = len(load_dataset(data, interaction="punching"))
+                loads.append(time.perf_counter() - start)
+            else:
+                size = _raw_read(data, "punching")
+                reads.append(time.perf_counter() - start)
+    load, read = _ms(loads), _ms(reads)
     return {
         "recordings": count,
-        "median_ms": float(np.median(t)),
-        "p99_ms": float(np.percentile(t, 99)),
-        "median_ms_per_recording": float(np.median(t) / count),
+        **load,
+        "median_ms_per_recording": load["median_ms"] / count,
         "runs": runs,
+        "raw_read": {**read, "bytes": size},
+        "median_ratio": load["median_ms"] / read["median_ms"],
+        "p99_ratio": load["p99_ms"] / read["p99_ms"],
     }
 
 
@@ -143,7 +171,9 @@ def main() -> None:
     """Run the benchmark and print its JSON."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", type=pathlib.Path, default=DEFAULT_DATA)
-    parser.add_argument("--runs", type=int, default=20, help="timed loads of the folder")
+    parser.add_argument(
+        "--runs", type=int, default=300, help="timed loads of the folder (and raw reads)"
+    )
     parser.add_argument("--splits", type=int, default=10, help="random 80/20 splits")
     args = parser.parse_args()
     report: dict[str, object] = {"loading": _timing(args.data, args.runs), "baselines": {}}

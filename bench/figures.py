@@ -10,7 +10,10 @@ the recordings of that participant (never seen in training):
   response delay (s) and mean jerk (m/s^3) over the held-out recordings, with their MPJPE.
 
 Writes ``fig8_error_over_time.{png,json}`` and ``fig9_history_sweep.{png,json}`` into
-``--out`` and prints a JSON summary (including training times in seconds).
+``--out`` and prints a JSON summary. Each row carries ``train_seconds_single_run``: the
+wall time of the one training run of that model, for orientation only (not a benchmark
+figure: one run on a noisy machine, no median, p99 or baseline; see
+``bench/train_cost.py`` for training cost).
 
 Usage: ``.venv/bin/python bench/figures.py [--data DIR] [--out DIR] [--time-limit S]``.
 """
@@ -91,7 +94,7 @@ def main() -> None:
         row = {"model": label, "kind": model.mapping.kind, "history": model.mapping.history}
         row.update(delay_and_smoothness(ModelPredictor(model), test))
         row["mpjpe_mm"] = score_predictor(ModelPredictor(model), test)["mpjpe_mm"]
-        row["train_s"] = seconds[label]
+        row["train_seconds_single_run"] = seconds[label]
         rows.append(row)
     plot_history_sweep(rows, args.out / "fig9_history_sweep.png")
     (args.out / "fig9_history_sweep.json").write_text(json.dumps(rows, indent=2) + "\n")

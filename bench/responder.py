@@ -12,8 +12,18 @@ of:
   reference path, the baseline), pushed alternately with the single-frame responder,
   recording by recording, so both see the same machine load;
 * ``angles.single_frame_with_skeleton``: push plus reading the reactor's skeleton (what
-  a virtual character needs; robot mode sends the features and skips the decode);
-* ``positions``: position features (one path only).
+  a virtual character needs; robot mode sends the features and skips the decode), with
+  ``median_ratio``/``p99_ratio`` against ``angles.single_frame`` (its baseline: the
+  same push without the decode);
+* ``positions``: position features, the single-frame path, with ``batch_path`` (its
+  baseline, as for angles) and ``median_ratio``/``p99_ratio`` against it. Position
+  features have no single-frame encoder, so both run the same code: the ratio is an
+  A/A check (about 1; its p99 shows the noise floor). ``to_angles_single_frame`` gives
+  the ratios against ``angles.single_frame``, the paper's features, pushed in the same
+  run.
+
+All five paths are pushed alternately, recording by recording (the order reversed
+every other recording), so every path and its baseline see the same machine load.
 
 Prints one JSON document, with the load average before and after: the timings depend
 on what else runs on the machine. ``--repeats`` passes over the test frames per path.
@@ -65,13 +75,24 @@ def _summary(costs: list[float]) -> dict[str, float]:
     }
 
 
+def _ratios(path: dict[str, float], baseline: dict[str, float]) -> dict[str, float]:
+    return {
+        "median_ratio": path["median_us"] / baseline["median_us"],
+        "p99_ratio": path["p99_us"] / baseline["p99_us"],
+    }
+
+
 def measure(paths: dict[str, tuple[Responder, bool]], test, repeats: int) -> dict[str, dict]:
     """Per named (responder, read skeleton) path: cost summary, paths interleaved."""
     costs: dict[str, list[float]] = {name: [] for name in paths}
+    names = list(paths)
+    turn = 0
     for _ in range(repeats):
         for recording in test:
-            for name, (responder, skeleton) in paths.items():
+            for name in names if turn % 2 == 0 else names[::-1]:
+                responder, skeleton = paths[name]
                 costs[name] += _push_costs(responder, recording.actor, skeleton)
+            turn += 1
     return {name: _summary(values) for name, values in costs.items()}
 
 
@@ -89,11 +110,14 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
             "batch_path": (Responder(angles, single_frame=False), False),
             "single_frame_with_skeleton": (Responder(angles), True),
             "positions": (Responder(positions), False),
+            "positions_batch_path": (Responder(positions, single_frame=False), False),
         },
         test,
         repeats,
     )
     single, batch = timed["single_frame"], timed["batch_path"]
+    skeleton = timed["single_frame_with_skeleton"]
+    position, position_batch = timed["positions"], timed["positions_batch_path"]
     return {
         "split": how,
         "test_recordings": len(test),
@@ -102,12 +126,21 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
         "angles": {
             "single_frame": single,
             "batch_path": batch,
-            "single_frame_with_skeleton": timed["single_frame_with_skeleton"],
-            "median_ratio": single["median_us"] / batch["median_us"],
-            "p99_ratio": single["p99_us"] / batch["p99_us"],
+            "single_frame_with_skeleton": {
+                **skeleton,
+                "baseline": "single_frame",
+                **_ratios(skeleton, single),
+            },
+            **_ratios(single, batch),
             "p99_target_met": single["p99_us"] <= 200.0,
         },
-        "positions": timed["positions"],
+        "positions": {
+            **position,
+            "batch_path": position_batch,
+            **_ratios(position, position_batch),
+            "to_angles_single_frame": _ratios(position, single),
+            "p99_target_met": position["p99_us"] <= 200.0,
+        },
     }
 
 
