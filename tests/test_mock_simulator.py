@@ -157,12 +157,16 @@ def test_velocity_check_between_consecutive_received_targets(awake, clock):
     assert v["upper"] == pytest.approx(allowed * 0.999 + second)
 
 
-def test_velocity_tolerance_is_a_budget_not_granted_per_message(awake, clock):
+def test_velocity_tolerance_is_a_budget_not_granted_per_message(clock):
     # A burst of small steps, each within max_velocity * (dt + tolerance) of the one
-    # before, must not add up to more than max_velocity * (span + tolerance).
+    # before, must not add up to more than max_velocity * (span + tolerance). A tolerance
+    # of 0.025 s keeps the 20 steps of the burst within HeadYaw's range.
+    tolerance = 0.025
+    awake = SimulatedNao(cycle=CYCLE, clock=clock, velocity_tolerance=tolerance)
+    awake.call("ALMotion.setStiffnesses", ["Body", 1.0])
     motion = awake.services["ALMotion"]
     motion.setAngles("HeadYaw", -2.0, 1.0)
-    step = V_HEAD_YAW * (0.001 + VELOCITY_TOLERANCE) * 0.9
+    step = V_HEAD_YAW * (0.001 + tolerance) * 0.9
     target = -2.0
     for _ in range(20):
         clock.t += 0.001
@@ -174,7 +178,7 @@ def test_velocity_tolerance_is_a_budget_not_granted_per_message(awake, clock):
     clock.t += 1.0
     motion.setAngles("HeadYaw", target, 1.0)
     clock.t += CYCLE
-    motion.setAngles("HeadYaw", target - V_HEAD_YAW * (CYCLE + VELOCITY_TOLERANCE) * 0.999, 1.0)
+    motion.setAngles("HeadYaw", target - V_HEAD_YAW * (CYCLE + tolerance) * 0.999, 1.0)
     assert len(awake.call("MockRobot.getViolations", [])) == len(flagged)
 
 

@@ -23,6 +23,8 @@ HELP = "serve a simulated NAO V6 over msgpack-rpc"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Command-line options of ``nao-duet mock-robot``."""
+    from robot.mock.simulator import VELOCITY_TOLERANCE
+
     parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=9559, help="TCP port, 0 = any (default 9559)")
     parser.add_argument("--port-file", type=Path, help="write the listening port to this file")
@@ -34,7 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--cycle", type=float, default=0.012, help="simulation cycle [s]")
     parser.add_argument(
-        "--velocity-tolerance", type=float, default=0.025, help="velocity-check slack [s]"
+        "--velocity-tolerance",
+        type=float,
+        default=VELOCITY_TOLERANCE,
+        help=f"velocity-check slack [s] (default {VELOCITY_TOLERANCE})",
     )
     parser.add_argument(
         "--max-message-size", type=int, default=16 * 1024 * 1024, help="largest request [bytes]"

@@ -49,8 +49,8 @@ with the joint, value and bound. Violation kinds:
 - ``"non_finite"`` (NaN/inf) and ``"unknown_name"``: the call is refused with an error;
 - ``"speed_fraction"`` (outside (0, 1]) and ``"stiffness"`` (outside [0, 1]).
 
-``velocity_tolerance`` (default 0.025 s) absorbs receive jitter and the batching of
-messages after a pause of the simulator process itself.
+``velocity_tolerance`` (default 0.12 s, see ``VELOCITY_TOLERANCE``) absorbs receive
+jitter and the batching of messages after a pause of the simulator process itself.
 
 Errors are NAOqi-style: :class:`~robot.exceptions.RemoteError` (a ``RuntimeError``)
 with a message ``"ALMotion::setAngles\\n\\t<what>"``; unknown services or methods raise
@@ -80,8 +80,12 @@ from robot.mock.services import (
 )
 from robot.naoqi_api import METHODS, SERVICES
 
-VELOCITY_TOLERANCE = 0.025
-"""Default slack added to Δt_arrival in the velocity check [s]."""
+VELOCITY_TOLERANCE = 0.12
+"""Default slack added to Δt_arrival in the velocity check [s]. Arrival times carry the
+simulator's own pauses: these machines' hypervisor can stop a process for ~100 ms, and
+with 0.025 s a stream at 90 % of max speed was flagged when three commands sent 12 ms
+apart were read within 1.3 ms. The bridge's own checks do not depend on it: the streamer
+clamps on its schedule, and the shim on the robot keeps a 0.025 s budget."""
 
 POSTURE_TOLERANCE = 0.05
 """Largest joint difference for ``getPosture`` to name a posture [rad]."""
