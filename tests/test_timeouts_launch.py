@@ -162,25 +162,23 @@ def physical_config() -> LaunchConfig:
     return url_config("tcp://nao:9559", physical=True, require_estop=False, call_timeout_s=1.0)
 
 
-def test_a_wake_up_that_never_finishes_fails_after_30_s_with_a_clear_error():
-    robot = FakeRobot(hangs={"ALMotion.wakeUp"}, awake=False)
+@pytest.mark.parametrize(
+    ("hung", "awake", "timeout"),
+    [("ALMotion.wakeUp", False, 30.0), ("ALRobotPosture.goToPosture", True, 60.0)],
+    ids=["wake-up-30-s", "stand-init-60-s"],
+)
+def test_a_preparation_step_that_never_finishes_fails_after_its_timeout_clearly(
+    hung, awake, timeout
+):
+    robot = FakeRobot(hangs={hung}, awake=awake)
     link = RobotLink(session=robot, url="tcp://nao:9559")
     with pytest.raises(PipelineError) as info:
         prepare_physical_robot(link, physical_config())
-    assert robot.timeouts["ALMotion.wakeUp"] == 30.0
+    assert robot.timeouts[hung] == timeout
     assert str(info.value).startswith("robot preparation failed:")
-    assert "did not answer ALMotion.wakeUp within 30 s" in str(info.value)
-    assert "ALRobotPosture.goToPosture" not in robot.timeouts  # nothing moved after it
-
-
-def test_a_stand_init_that_is_never_reached_fails_after_60_s_with_a_clear_error():
-    robot = FakeRobot(hangs={"ALRobotPosture.goToPosture"}, awake=True)
-    link = RobotLink(session=robot, url="tcp://nao:9559")
-    with pytest.raises(PipelineError) as info:
-        prepare_physical_robot(link, physical_config())
-    assert robot.timeouts["ALRobotPosture.goToPosture"] == 60.0
-    assert str(info.value).startswith("robot preparation failed:")
-    assert "did not answer ALRobotPosture.goToPosture within 60 s" in str(info.value)
+    assert f"did not answer {hung} within {timeout:g} s" in str(info.value)
+    if hung == "ALMotion.wakeUp":
+        assert "ALRobotPosture.goToPosture" not in robot.timeouts  # nothing moved after it
 
 
 def test_leaving_safe_gives_up_after_60_s_and_says_why():
