@@ -115,6 +115,19 @@ def reactor_postures(model: PostureModel, reactor: np.ndarray) -> np.ndarray:
     return model.reactor_space.project(model.reactor_features.encode(reactor))
 
 
+def unturned_postures(model: PostureModel, body: np.ndarray) -> np.ndarray:
+    """Predicted body-frame skeletons (T, 15, 3) in the reactor posture space, (T, k),
+    without the turn to their first frame's heading that :func:`reactor_postures` makes.
+
+    The reference frame given to the encoder is the first frame already turned to heading
+    0, so the encoder's own turn is the identity (to ~1e-16 rad)."""
+    p = np.asarray(body, dtype=np.float64)
+    if p.ndim != 3 or p.shape[0] < 1:
+        raise EvaluationError(f"predicted skeletons must be (T, 15, 3), got {p.shape}")
+    level = to_body_frame(p[0])
+    return model.reactor_space.project(model.reactor_features.encode(p, reference=level))
+
+
 def reactor_place_args(model: Any, recording: Recording) -> tuple[np.ndarray, ...]:
     """The recorded reactor's first frame, for a model that reads the actor's place."""
     return (recording.reactor[0],) if getattr(model, "reads_place", False) else ()
@@ -124,13 +137,13 @@ def predicted_postures(model: PostureModel, recording: Recording) -> np.ndarray:
     """The model's reactor postures (T, k) for a recording's actor.
 
     Uses the model's own low-dimensional output (``predict_lowdim``) when it has one;
-    otherwise re-encodes and projects its predicted skeletons.
+    otherwise encodes and projects its predicted (body-frame) skeletons as they are.
     """
     place = reactor_place_args(model, recording)
     direct = getattr(model, "predict_lowdim", None)
     if callable(direct):
         return np.asarray(direct(recording.actor, *place), dtype=np.float64)
-    return reactor_postures(model, model.predict_sequence(recording.actor, *place))
+    return unturned_postures(model, model.predict_sequence(recording.actor, *place))
 
 
 def predict_recording(predictor: Predictor, recording: Recording) -> np.ndarray:
@@ -275,11 +288,15 @@ def score_lowdim_of_skeletons(
     model: PostureModel, predictor: Predictor, test: Sequence[Recording]
 ) -> float:
     """Low-dimensional error of any predictor: its skeletons projected into the model's
-    reactor posture space (encoded in their own body frame), against the recording's."""
+    reactor posture space, against the recording's.
+
+    Predicted skeletons are already in the body frame, so they are encoded as they are,
+    not turned again to their own first frame's heading (the model's own postures are
+    not): a predicted heading error counts here as it does in the MPJPE."""
     _check_test(test)
     errors = [
         lowdim_errors(
-            reactor_postures(model, predict_recording(predictor, r)),
+            unturned_postures(model, predict_recording(predictor, r)),
             reactor_postures(model, r.reactor),
         )
         for r in test
@@ -371,27 +388,36 @@ def error_over_time(
 def response_delay_s(predicted: np.ndarray, actual: np.ndarray, fps: float, max_lag_s=1.0):
     """How late a predicted motion follows the recorded one, in seconds.
 
-    The lag ``l`` (0 <= l <= ``max_lag_s``, in whole frames) that minimises the MPJPE
-    between ``predicted[t + l]`` (body frame, centred) and ``actual[t]`` (put in its body
-    frame).
+    The lag ``l`` (in whole frames, ``-L <= l <= L``) that minimises the MPJPE between
+    ``predicted[t + l]`` (body frame, centred) and ``actual[t]`` (put in its body frame),
+    over the same frames ``L <= t < T - L`` for every lag, so that lags are compared on
+    one set of frames and not on ever shorter tails. Positive: the prediction follows the
+    recording late; negative: it leads. Ties go to the lag nearest 0 (a constant
+    prediction has delay 0).
 
     Args:
         predicted: Predicted reactor positions (T, 15, 3), metres.
         actual: Recorded reactor positions (T, 15, 3), metres.
         fps: Frame rate in Hz.
-        max_lag_s: Largest lag tried in seconds (capped so half the frames overlap).
+        max_lag_s: Largest lag tried either way in seconds; ``L`` is also capped at
+            ``(T - 1) // 3`` frames so that at least a third of the frames are compared.
 
     Returns:
         The lag in seconds.
     """
     p, a = _check_pair(predicted, actual)
     p, a = _centred(p), to_body_frame(a)
-    max_lag = min(int(round(max_lag_s * fps)), p.shape[0] // 2)
-    errors = [
-        np.linalg.norm(p[lag:] - a[: a.shape[0] - lag], axis=-1).mean()
-        for lag in range(max_lag + 1)
-    ]
-    return float(np.argmin(errors) / fps)
+    frames = p.shape[0]
+    max_lag = max(0, min(int(round(max_lag_s * fps)), (frames - 1) // 3))
+    window = slice(max_lag, frames - max_lag)
+    errors = {
+        lag: float(
+            np.linalg.norm(p[max_lag + lag : frames - max_lag + lag] - a[window], axis=-1).mean()
+        )
+        for lag in range(-max_lag, max_lag + 1)
+    }
+    best = min(errors, key=lambda lag: (errors[lag], abs(lag)))
+    return float(best / fps)
 
 
 def mean_jerk(positions: np.ndarray, fps: float) -> float:

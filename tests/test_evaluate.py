@@ -136,6 +136,36 @@ def test_evaluate_scores_a_model_against_every_baseline():
         evaluate(_PerfectModel(train), train, [])
 
 
+class _Turned(_PerfectModel):
+    """The true response, turned 0.3 rad about the vertical: a heading error. Its space
+    also holds turned reactors, so that a heading error shows in the postures."""
+
+    def __init__(self, train: list[Recording]) -> None:
+        self.reactor_features = PositionFeatures()
+        turn = rotation_about_vertical(0.3).T
+        bodies = [to_body_frame(r.reactor) for r in train]
+        encoded = np.concatenate(
+            [self.reactor_features.encode(b, reference=b[0]) for b in bodies]
+            + [self.reactor_features.encode(b @ turn, reference=b[0]) for b in bodies]
+        )
+        self.reactor_space = PostureSpace.fit(encoded, variance=1.0)
+
+    def predict_sequence(self, actor: np.ndarray) -> np.ndarray:
+        return _mirror(actor) @ rotation_about_vertical(0.3).T
+
+
+def test_lowdim_error_counts_a_heading_error_for_models_and_baselines_alike():
+    train, test = _set(), _set(3, frames=20)
+    turned = _Turned(train)
+    report = evaluate(turned, train, test, linear=lambda tr: model_predictor(_Turned(tr)))
+    # Turned again to its own first frame's heading, the prediction would score 0.
+    assert report["model"]["lowdim_err"] > 0.05
+    assert report["baselines"]["linear"]["lowdim_err"] == pytest.approx(
+        report["model"]["lowdim_err"], rel=1e-9
+    )
+    assert report["model"]["mpjpe_mm"] > 10.0
+
+
 def test_model_failures_are_reported_as_evaluation_errors():
     train, test = _set(), _set(2)
 
@@ -170,6 +200,12 @@ def test_response_delay_and_jerk():
     late = np.concatenate([np.repeat(body[:1], 4, axis=0), body[:-4]])
     assert response_delay_s(late, actual, fps=30.0) == pytest.approx(4 / 30.0)
     assert response_delay_s(body, actual, fps=30.0) == 0.0
+    early = np.concatenate([body[3:], np.repeat(body[-1:], 3, axis=0)])
+    assert response_delay_s(early, actual, fps=30.0) == pytest.approx(-3 / 30.0)
+    # A constant prediction cannot lag: every lag is scored on the same frames (it was
+    # once scored on ever shorter tails, and then the largest lag looked best).
+    still = np.repeat(body[:1], body.shape[0], axis=0)
+    assert response_delay_s(still, actual, fps=30.0) == 0.0
     # Constant-velocity motion has no jerk; a cubic in time has a constant one.
     t = np.arange(20) / 10.0
     linear = np.repeat(STANDING[None], 20, axis=0)
