@@ -102,10 +102,11 @@ def test_compare_and_plots(trained, tmp_path, capsys):
     assert set(report["compare"]) == {"rnn k=2"}
     assert report["model"]["name"] == "fnn k=3"
     fig8 = json.loads((out / "fig8_error_over_time.json").read_text())
-    assert set(fig8["mpjpe_mm"]) == {"fnn k=3", "rnn k=2", "mean_pose", "time_mean"}
+    assert set(fig8["mpjpe_mm"]) == {"fnn k=3", "rnn k=2", "mean_pose", "time_mean", "linear"}
+    assert report["left_out_trained_by_compared"] == 0  # the RNN trained on the same four
     fig9 = json.loads((out / "fig9_history_sweep.json").read_text())
     assert [(r["kind"], r["history"]) for r in fig9] == [("fnn", 3), ("rnn", 2)]
-    assert all(r["delay_s"] >= 0 and r["jerk_m_s3"] >= 0 for r in fig9)
+    assert all(abs(r["delay_s"]) <= 1.0 and r["jerk_m_s3"] >= 0 for r in fig9)
     for name in ("fig8_error_over_time.png", "fig9_history_sweep.png", "posture_trajectories.png"):
         with Image.open(out / name) as image:
             assert image.format == "PNG"
@@ -202,3 +203,50 @@ def test_a_model_with_malformed_metadata_exits_2(trained, tmp_path, capsys, key,
     (tmp_path / "bad.safetensors").write_bytes(fnn.with_suffix(".safetensors").read_bytes())
     assert main(["evaluate", "--model", str(bad), "--data", str(root)]) == 2
     assert f"'metadata' key '{key}' must be a list of strings" in capsys.readouterr().err
+
+
+def _fit(recordings, stem: pathlib.Path, fps: float = 30.0) -> pathlib.Path:
+    config = ModelConfig(net="fnn", history=3, epochs=5, hidden=3, fps=fps)
+    model = fit_interaction_model(recordings, config)
+    return model.save(stem)[0]
+
+
+def test_compared_models_are_scored_only_on_recordings_none_of_them_trained_on(
+    trained, tmp_path, capsys
+):
+    root, _, _ = trained
+    recs = load_dataset(root)
+    held = ("s03s04", "s05s06")
+    main_model = _fit([r for r in recs if not any(h in r.source for h in held)], tmp_path / "m")
+    # This one trained on s05s06: scored there, it would be scored on its training data.
+    peek = _fit([r for r in recs if "s03s04" not in r.source], tmp_path / "peek")
+    args = ["evaluate", "--model", str(main_model), "--data", str(root), "--json"]
+    assert main([*args, "--compare", str(peek)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["test_sources"] == ["sbu_kinect/s03s04/08/001/skeleton_pos.txt"]
+    assert report["left_out_trained_by_compared"] == 1
+    # A compared model that saw every held-out recording leaves nothing to score.
+    everything = _fit(recs, tmp_path / "all")
+    assert main([*args, "--compare", str(everything)]) == 2
+    assert "none of the models trained on" in capsys.readouterr().err
+
+
+def test_a_compared_model_of_another_frame_rate_exits_2(trained, tmp_path, capsys):
+    root, fnn, _ = trained
+    train = [r for r in load_dataset(root, fps=None) if "s03s04" not in r.source]
+    slow = _fit(train, tmp_path / "slow", fps=15.0)
+    assert main(["evaluate", "--model", str(fnn), "--data", str(root), "--compare", str(slow)]) == 2
+    assert "15 fps, the main model at 30 fps" in capsys.readouterr().err
+
+
+def test_compared_models_with_one_file_name_are_all_reported(trained, tmp_path, capsys):
+    root, fnn, _ = trained
+    train = [r for r in load_dataset(root) if "s03s04" not in r.source]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first, second = _fit(train, tmp_path / "a" / "net"), _fit(train, tmp_path / "b" / "net")
+    args = ["evaluate", "--model", str(fnn), "--data", str(root), "--json"]
+    assert main([*args, "--compare", str(first), str(second)]) == 0
+    compare = json.loads(capsys.readouterr().out)["compare"]
+    assert len(compare) == 2
+    assert {c["model"] for c in compare.values()} == {str(first), str(second)}

@@ -7,7 +7,8 @@ recordings, read from the same folder. The MPJPE is in mm, in the reactor's body
 the low-dimensional error is in the reactor posture space's units.
 
 ``--compare`` scores more models on the same held-out set (e.g. the RNN next to the FNN,
-or FNNs with other history sizes); ``--plots DIR`` writes the paper's Figure 8 (error over
+or FNNs with other history sizes): the recordings that none of the models trained on, at
+one frame rate; ``--plots DIR`` writes the paper's Figure 8 (error over
 time on one novel recording) and Figure 9 (history size against response delay and
 smoothness) as PNG + JSON, the posture-space trajectories (Figures 2/4/6) and a GIF of
 the actor (red) and the generated reactor (blue) (Figure 5).
@@ -81,11 +82,27 @@ def _linear_factory(model: Any):
     return lambda train: ModelPredictor(LinearBaseline(model, train))
 
 
-def _split(model: Any, args: argparse.Namespace) -> tuple[list[Recording], list[Recording]]:
+def _training_recordings(model: Any, what: str) -> list[str]:
     metadata = getattr(model, "metadata", {}) or {}
     trained_on = metadata.get("training_recordings")
     if not isinstance(trained_on, list) or not trained_on:
-        raise CliError(f"model {args.model} does not list its training recordings")
+        raise CliError(f"{what} does not list its training recordings")
+    return trained_on
+
+
+def _split(
+    model: Any, args: argparse.Namespace, others: list[tuple[str, Any]] = ()
+) -> tuple[list[Recording], list[Recording], int]:
+    """The main model's training recordings, the held-out ones, and how many recordings
+    were held out from the main model but left out because a ``--compare`` model
+    trained on them (every model is scored on recordings none of them has seen)."""
+    metadata = getattr(model, "metadata", {}) or {}
+    trained_on = _training_recordings(model, f"model {args.model}")
+    seen_by_others = {
+        source
+        for path, other in others
+        for source in _training_recordings(other, f"--compare {path}")
+    }
     interactions = metadata.get("interactions") or [None]
     if args.interaction:
         try:
@@ -103,24 +120,30 @@ def _split(model: Any, args: argparse.Namespace) -> tuple[list[Recording], list[
             candidates += load_dataset(args.data, interaction, datasets, fps=fps)
     except InteractionError as exc:
         raise CliError(str(exc)) from exc
-    test = [r for r in candidates if r.source not in trained]
+    held_out = [r for r in candidates if r.source not in trained]
+    test = [r for r in held_out if r.source not in seen_by_others]
     try:
         train = load_dataset(args.data, fps=fps, sources=trained_on)
     except InteractionError as exc:  # the folder reads: a training recording is the problem
         raise CliError(f"{exc} (the baselines need the model's training recordings)") from exc
     wanted = {r.interaction for r in candidates} or set(interactions)
     train = [r for r in train if r.interaction in wanted]
-    if not test:
+    if not held_out:
         raise CliError(
             f"no held-out recordings in {args.data} for interaction(s) "
             f"{', '.join(str(i) for i in interactions)}: the model trained on all of them"
+        )
+    if not test:
+        raise CliError(
+            f"no recordings in {args.data} that none of the models trained on: the"
+            f" {len(held_out)} the model did not see all trained a --compare model"
         )
     if not train:
         raise CliError(
             f"the model has no training recordings of {', '.join(sorted(wanted))} "
             "to fit the baselines on"
         )
-    return train, test
+    return train, test, len(held_out) - len(test)
 
 
 def _unseen_participants(train: list[Recording], test: list[Recording]) -> dict[str, int]:
@@ -164,6 +187,7 @@ def _plots(
     predictors = {label: ModelPredictor(m) for label, m in models.items()}
     predictors["mean_pose"] = MeanPoseBaseline.fit(train)
     predictors["time_mean"] = TimeMeanBaseline.fit(train)
+    predictors["linear"] = _linear_factory(main_model)(train)
     curves = error_over_time(predictors, novel)
     fig8 = plots.plot_error_over_time(
         curves, novel.fps, out / "fig8_error_over_time.png", title=f"novel recording {novel.source}"
@@ -223,8 +247,26 @@ def _print_table(report: dict[str, Any]) -> None:
         )
 
 
-def _check_compared(other: Any, path: str, test: list[Recording]) -> None:
-    """Refuse a ``--compare`` model trained on other interactions than the held-out set's."""
+def _unique_label(label: str, path: str, taken: dict[str, Any]) -> str:
+    """``label``, else with the file's stem, else with its whole path, else numbered."""
+    for candidate in (label, f"{label} ({pathlib.Path(path).stem})", f"{label} ({path})"):
+        if candidate not in taken:
+            return candidate
+    n = 2
+    while f"{label} ({path}) #{n}" in taken:
+        n += 1
+    return f"{label} ({path}) #{n}"
+
+
+def _check_compared(other: Any, path: str, model: Any, test: list[Recording]) -> None:
+    """Refuse a ``--compare`` model trained on other interactions than the held-out set's,
+    or at another frame rate than the main model (its window would span another time)."""
+    fps, other_fps = float(getattr(model, "fps", 30.0)), float(getattr(other, "fps", 30.0))
+    if other_fps != fps:
+        raise CliError(
+            f"--compare {path}: the model runs at {other_fps:g} fps, the main model at"
+            f" {fps:g} fps; compare models of one frame rate"
+        )
     metadata = getattr(other, "metadata", {}) or {}
     trained = metadata.get("interactions")
     wanted = sorted({r.interaction for r in test})
@@ -250,20 +292,16 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--data {args.data}: dataset folder does not exist")
     model = _load_model(args.model)
     plots_folder = _plots_folder(args.plots) if args.plots else None
-    train, test = _split(model, args)
-    others = []
-    for path in args.compare:  # all loaded and checked before the (slow) scoring
-        other = _load_model(path)
-        _check_compared(other, path, test)
-        others.append((path, other))
+    others = [(path, _load_model(path)) for path in args.compare]
+    train, test, left_out = _split(model, args, others)
+    for path, other in others:  # all checked before the (slow) scoring
+        _check_compared(other, path, model, test)
     try:
         report = evaluate(model, train, test, linear=_linear_factory(model))
         models = {_label(model, args.model): model}
         compare = {}
         for path, other in others:
-            label = _label(other, path)
-            if label in models:
-                label = f"{label} ({pathlib.Path(path).stem})"
+            label = _unique_label(_label(other, path), path, models)
             models[label] = other
             scores = score_predictor(ModelPredictor(other), test)
             compare[label] = {
@@ -273,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
             }
         if compare:
             report["compare"] = compare
+            report["left_out_trained_by_compared"] = left_out
         report["model"]["name"] = _label(model, args.model)
         report["unseen_participants"] = _unseen_participants(train, test)
         if plots_folder is not None:
