@@ -226,6 +226,51 @@ def test_joints_leaving_a_coupled_table_between_commands_are_recorded_once(awake
     assert [k for k, _ in kinds(awake)] == ["coupled_motion"] * 2
 
 
+def test_the_tick_thread_records_joints_leaving_a_coupled_table(tmp_path):
+    # The same excursion as above, with the simulator on its own thread (as every server
+    # and dry run runs it): the thread once died on the record, and nothing was kept.
+    from threads import wait_for
+
+    nao = SimulatedNao(cycle=CYCLE).start()
+    try:
+        nao.call("ALMotion.setStiffnesses", ["Body", 1.0])
+        nao.call(
+            "ALMotion.angleInterpolation",
+            [["HeadYaw", "HeadPitch"], [[0.0], [0.3]], [[0.5], [0.5]], True],
+        )
+        nao.call("ALMotion.setAngles", ["HeadYaw", 2.0, 1.0])
+        wait_for(lambda: kinds(nao), what="the coupled_motion record")
+        [v] = nao.call("MockRobot.getViolations", [])
+        assert (v["kind"], v["joint"], v["method"]) == ("coupled_motion", "HeadPitch", "(motion)")
+        [moved] = [c for c in nao.call("MockRobot.getCommandLog", []) if c["seq"] == v["seq"]]
+        assert moved["method"] == "ALMotion.setAngles"  # the command whose motion it is
+        # The thread is alive: the head still moves to a new target.
+        nao.call("ALMotion.setAngles", ["HeadYaw", 0.0, 1.0])
+        wait_for(lambda: abs(sensed(nao, "HeadYaw")) < 0.01, what="HeadYaw back at 0")
+    finally:
+        nao.stop()
+
+
+def test_a_failing_tick_is_recorded_once_and_the_thread_keeps_ticking(monkeypatch):
+    from threads import wait_for
+
+    nao = SimulatedNao(cycle=CYCLE)
+    ticks = []
+
+    def broken_tick():
+        ticks.append(1)
+        raise ValueError("boom")
+
+    monkeypatch.setattr(nao, "tick", broken_tick)
+    nao.start()
+    try:
+        wait_for(lambda: len(ticks) >= 5, what="five ticks")
+    finally:
+        nao.stop()
+    [v] = nao.call("MockRobot.getViolations", [])
+    assert v["kind"] == "simulator_error" and "ValueError: boom" in v["detail"]
+
+
 def test_velocity_tolerance_is_a_parameter(clock):
     strict = SimulatedNao(clock=clock, velocity_tolerance=0.0)
     strict.call("ALMotion.setAngles", ["HeadYaw", 0.0, 1.0])

@@ -47,7 +47,9 @@ with the joint, value and bound. Violation kinds:
   segment faster than max_velocity. Motions the robot times itself (postures,
   ``angleInterpolationWithSpeed``, ``wakeUp``) restart a joint's reference;
 - ``"non_finite"`` (NaN/inf) and ``"unknown_name"``: the call is refused with an error;
-- ``"speed_fraction"`` (outside (0, 1]) and ``"stiffness"`` (outside [0, 1]).
+- ``"speed_fraction"`` (outside (0, 1]) and ``"stiffness"`` (outside [0, 1]);
+- ``"simulator_error"``: the simulator's own tick thread failed (recorded once per
+  distinct error; it keeps ticking), so a broken judge cannot pass a run.
 
 ``velocity_tolerance`` (default 0.12 s, see ``VELOCITY_TOLERANCE``) absorbs receive
 jitter and the batching of messages after a pause of the simulator process itself.
@@ -211,6 +213,8 @@ class SimulatedNao:
         self._fallen = False
         self.faults = FaultState()
         self._tls = threading.local()  # the call being executed on this thread
+        self._tick_failures: set[str] = set()
+        self._last_command_seq = 0
         self._lock = threading.RLock()
         self._moved = threading.Condition(self._lock)
         self._last_tick = clock()
@@ -292,12 +296,25 @@ class SimulatedNao:
             delay = next_tick - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
-            self.tick()
+            try:
+                self.tick()
+            except Exception as exc:  # a dead tick thread would freeze the robot silently
+                self._record_tick_failure(exc)
             next_tick += self.cycle
             now = time.monotonic()
             if now > next_tick:  # more than one cycle late: skip, do not burst
                 self.overruns += 1
                 next_tick = now + self.cycle
+
+    def _record_tick_failure(self, exc: Exception) -> None:
+        """Record a failing tick once per distinct error, as a ``simulator_error``
+        violation (so every report that checks the record fails), and keep ticking."""
+        detail = f"the simulator's tick failed: {type(exc).__name__}: {exc}"
+        if detail in self._tick_failures:
+            return
+        self._tick_failures.add(detail)
+        context = (self._last_command_seq, self.clock(), "(tick)")
+        self._violation("simulator_error", None, None, None, None, detail, context=context)
 
     def tick(self) -> None:
         """Advance the simulation to ``clock()``: move every stiff joint one step."""
@@ -327,16 +344,18 @@ class SimulatedNao:
             self._sensed[stiff] += moved[stiff]
             for arr in (self._command, self._sensed, self._stiffness, self._target):
                 arr[self._slave] = arr[self._master]
-            self._watch_coupled_motion()
+            self._watch_coupled_motion(now)
             self._moved.notify_all()
 
-    def _watch_coupled_motion(self) -> None:
+    def _watch_coupled_motion(self, now: float) -> None:
         """Record the moment the simulated joints of a coupled pair leave their table.
 
         The commands are checked as they arrive; this checks where the joints actually
         go between them (each moves toward its own target at its own speed), once per
         excursion: a ``coupled_motion`` violation when a pair leaves, none while it
-        stays out, a new one the next time it leaves.
+        stays out, a new one the next time it leaves. It runs on the tick thread, which
+        executes no call: the record names the newest command (whose motion it is) and
+        ``now``, the time the joints were found outside [s].
         """
         sensed = self._sensed
         for k, (ind, dep, bounds) in enumerate(self._coupled):
@@ -354,6 +373,7 @@ class SimulatedNao:
                     hi,
                     f"the simulated {names[dep]} is outside the {names[ind]}->{names[dep]}"
                     f" table at {names[ind]}={sensed[ind]:.6g} (between commands)",
+                    context=(self._last_command_seq, now, "(motion)"),
                 )
             self._coupled_out[k] = outside
 
@@ -393,6 +413,8 @@ class SimulatedNao:
         if not method.startswith("MockRobot."):
             self._apply_call_faults(method)
         self._tls.call = (seq, arrival, method)
+        if method in _COMMAND_METHODS:
+            self._last_command_seq = seq  # what drives the motion the tick thread watches
         return self._impl[method](*params)
 
     def _apply_call_faults(self, method: str) -> None:
@@ -415,8 +437,12 @@ class SimulatedNao:
         """Log input that never became a call (bad bytes, bad message, timeouts)."""
         self.log.invalid(self.clock(), peer, reason)
 
-    def _violation(self, kind: str, joint: str | None, value, lower, upper, detail: str) -> None:
-        seq, arrival, method = self._tls.call
+    def _violation(
+        self, kind: str, joint: str | None, value, lower, upper, detail: str, context=None
+    ) -> None:
+        """Record a violation of the call executing on this thread, or of ``context``
+        ``(seq, t, method)`` (the tick thread executes no call)."""
+        seq, arrival, method = self._tls.call if context is None else context
         self.log.violation(
             {
                 "seq": seq,
