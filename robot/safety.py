@@ -21,8 +21,12 @@ The chain, in order (each change is reported as a :class:`Clamp`):
    is kept where the dependent can still reach its coupled range within its own step,
    then the dependent is clamped to the coupled range at the *final* independent value.
    The coupled range is narrowed by ``coupled_margin`` (at most a quarter of its width).
+6. **Coupled motion**: the joints of a pair reach a new command each at its own speed, in
+   any order, so the whole box spanned by the last and the new values of the pair must
+   lie in the coupled range (not narrowed); else the independent's step is shortened
+   (:attr:`ClampReason.COUPLED_MOTION`).
 
-Steps 4 and 5 only ever narrow windows that contain a valid value, so the output is
+Steps 4 to 6 only ever narrow windows that contain a valid value, so the output is
 always finite, inside the hard stops and within one velocity step of the last command,
 and, once the last command was valid, inside the margins and the coupled ranges. A last
 command outside them (the robot's start posture, which the filter starts from) is moved
@@ -67,6 +71,9 @@ class ClampReason(enum.Enum):
     """Too far from the measured angle."""
     COUPLED_LIMIT = "coupled_limit"
     """Outside the anti-collision range set by the other joint of a coupled pair."""
+    COUPLED_MOTION = "coupled_motion"
+    """A step whose motion (each joint at its own speed, in any order) would leave a
+    coupled range between the last command and this one: the step was shortened."""
 
 
 REASONS: tuple[ClampReason, ...] = tuple(ClampReason)
@@ -372,8 +379,81 @@ def apply_limits(
     x[slave] = x[master]
     _report(clamps, names, before, x, ClampReason.COUPLED_LIMIT)
 
+    # 6. coupled motion: the joints of a pair reach the new command each at its own speed
+    before = x.copy()
+    for coupled in table.coupled:
+        i, d = table.index(coupled.independent), table.index(coupled.dependent)
+        windows = ((soft_lo[d], soft_hi[d]), (hard_lo[d], hard_hi[d]))
+        x[i], x[d] = _within_motion_box(
+            limits, coupled, (float(last[i]), float(last[d])), (float(x[i]), float(x[d])), windows
+        )
+    _report(clamps, names, before, x, ClampReason.COUPLED_MOTION)
+
     x.setflags(write=False)
     return SafetyResult(x, tuple(clamps))
+
+
+_BOX_TOLERANCE = 1e-9
+"""Rounding allowed when a motion box touches a coupled range's edge [rad]."""
+
+
+def _box_fits(limits: Limits, coupled: CoupledLimit, xs: tuple, ds: tuple) -> bool:
+    """Whether the box ``[min xs, max xs] x [min ds, max ds]`` lies in the coupled range
+    (the table's own, not narrowed by the margin) and in the dependent's hard stops."""
+    a, b = min(xs), max(xs)
+    inner = coupled.breakpoints[(coupled.breakpoints > a) & (coupled.breakpoints < b)]
+    lo, hi = coupled.bounds(np.concatenate(([a, b], inner)))
+    dep = limits.table.index(coupled.dependent)
+    lower = max(float(lo.max()), float(limits.table.lower[dep]))
+    upper = min(float(hi.min()), float(limits.table.upper[dep]))
+    return lower - _BOX_TOLERANCE <= min(ds) and max(ds) <= upper + _BOX_TOLERANCE
+
+
+def _within_motion_box(
+    limits: Limits,
+    coupled: CoupledLimit,
+    last: tuple[float, float],
+    new: tuple[float, float],
+    dep_windows: tuple[tuple[float, float], ...],
+) -> tuple[float, float]:
+    """``new`` (independent, dependent), with the independent's step shortened until the
+    box spanned by ``last`` and the answer lies in the coupled range.
+
+    Each joint moves to its new target monotonically at its own speed (the simulated NAO
+    does, NAOqi's per-joint interpolation does), so the pair stays inside that box
+    whatever the order; a straight-line check would miss a dependent that arrives first.
+    Commands are kept ``coupled_margin`` inside the range and only the box must be in
+    the range itself, so a pair moving along a sloped edge still advances each tick. The
+    dependent of a shortened step is clamped to the narrowed range at the shortened
+    independent value and to its velocity window (the measured one when they meet).
+    A last command outside the range (a start posture) is left to step 5.
+    """
+    (x0, d0), (x1, d1) = last, new
+    if _box_fits(limits, coupled, (x0, x1), (d0, d1)):
+        return new
+    if not _box_fits(limits, coupled, (x0,), (d0,)):
+        return new
+
+    def dependent_at(x: float) -> float:
+        c_lo, c_hi = (float(v) for v in limits.coupled_bounds(coupled, np.array(x)))
+        for w_lo, w_hi in dep_windows:
+            if max(c_lo, w_lo) <= min(c_hi, w_hi):
+                return min(max(d1, c_lo, w_lo), c_hi, w_hi)
+        return d0  # no window meets the range here: hold
+
+    best = (x0, dependent_at(x0))
+    if not _box_fits(limits, coupled, (x0,), (d0, best[1])):
+        best = (x0, d0)
+    low, high = 0.0, 1.0
+    for _ in range(24):  # bisection on the share of the independent's step kept
+        share = (low + high) / 2
+        x = x0 + share * (x1 - x0)
+        d = dependent_at(x)
+        if _box_fits(limits, coupled, (x0, x), (d0, d)):
+            low, best = share, (x, d)
+        else:
+            high = share
+    return best
 
 
 def safe_start(

@@ -242,3 +242,31 @@ def test_start_outside_the_margins_and_coupled_range_is_brought_in_without_a_jum
     assert np.all(command >= LIMITS.lower - 1e-12) and np.all(command <= LIMITS.upper + 1e-12)
     lo, hi = NAO_V6.coupled[0].bounds(command[IDX("HeadYaw")])
     assert lo <= command[IDX("HeadPitch")] <= hi
+
+
+def test_a_pair_on_a_sloped_edge_reaches_its_target_and_every_step_stays_in_the_table():
+    # LAnklePitch -0.70 -> -0.84 with LAnkleRoll asked below its range: the lower edge
+    # rises steeply there, and the pitch (6.96 rad/s) outruns the roll (4.53 rad/s). Each
+    # step's box (the joints moving in any order) must stay in the table, and the pair must
+    # still get there (a box narrowed by the margin too would stall on the edge).
+    ankle = next(c for c in NAO_V6.coupled if c.independent == "LAnklePitch")
+    i, d = NAO_V6.index("LAnklePitch"), NAO_V6.index("LAnkleRoll")
+    limits = limits_for(SafetyConfig())
+    last = np.array(project_into_limits(np.zeros(len(JOINT_NAMES))))
+    last[i] = -0.70
+    last[d] = float(limits.coupled_bounds(ankle, np.array(-0.70))[0])
+    request = last.copy()
+    request[i], request[d] = -0.84, -0.40
+    shortened = 0
+    for _ in range(100):
+        result = apply_limits(request, last, PERIOD, PERIOD)
+        x0, x1 = sorted((last[i], result.command[i]))
+        xs = np.linspace(x0, x1, 501)
+        lo, hi = ankle.bounds(xs)
+        pair = (last[d], result.command[d])
+        assert np.all(lo - 1e-9 <= min(pair)) and np.all(max(pair) <= hi + 1e-9)
+        shortened += any(c.reason is ClampReason.COUPLED_MOTION for c in result.clamps)
+        last = np.array(result.command)
+    assert shortened > 0  # the straight step would have left the table
+    assert last[i] == pytest.approx(-0.84, abs=1e-9)
+    assert last[d] == pytest.approx(float(limits.coupled_bounds(ankle, np.array(-0.84))[0]))

@@ -177,3 +177,43 @@ def test_any_start_posture_is_left_without_a_jump_and_inside_the_hard_stops(case
     dt = min(elapsed, PERIOD) if math.isfinite(elapsed) and elapsed > 0 else 0.0
     allowed = NAO_V6.max_velocity * CONFIG.velocity_scale * dt
     assert np.all(np.abs(command - last) <= allowed + TOL)
+
+
+def _box_in_table(coupled, x0, x1, d0, d1) -> bool:
+    """Dense check, independent of the chain's own: every point of the box spanned by two
+    commands of a pair lies in the table (the path of joints moving in any order)."""
+    xs = np.linspace(min(x0, x1), max(x0, x1), 2001)
+    inner = coupled.breakpoints[(coupled.breakpoints > xs[0]) & (coupled.breakpoints < xs[-1])]
+    lo, hi = coupled.bounds(np.concatenate((xs, inner)))
+    return bool(np.all(lo - TOL <= min(d0, d1)) and np.all(max(d0, d1) <= hi + TOL))
+
+
+def _edge_case(structure):
+    """A last command whose pairs' dependents sit on the narrowed range's edge, and a
+    request that moves the independents by up to 0.5 rad (where the table's edges slope)."""
+    seed, elapsed = structure
+    rng = np.random.default_rng(seed)
+    last = np.array(_valid_posture(rng.random(N)))
+    request = last + rng.normal(size=N) * 0.05
+    for coupled in NAO_V6.coupled:
+        i, d = NAO_V6.index(coupled.independent), NAO_V6.index(coupled.dependent)
+        lo, hi = LIMITS.coupled_bounds(coupled, np.array(last[i]))
+        last[d] = float(lo) if rng.random() < 0.5 else float(hi)
+        request[i] = last[i] + rng.uniform(-0.5, 0.5)
+        request[d] = last[d] + rng.uniform(-0.5, 0.5)
+    request[SLAVE] = request[MASTER]
+    return request, last, elapsed, None
+
+
+@CASES
+@given(st.one_of(cases(), STRUCTURE.map(_edge_case)))
+def test_a_coupled_pair_moving_in_any_order_stays_in_its_table(case):
+    request, last, elapsed, measured = case
+    command = apply_limits(request, last, elapsed, PERIOD, measured).command
+    for coupled in NAO_V6.coupled:
+        i, d = NAO_V6.index(coupled.independent), NAO_V6.index(coupled.dependent)
+        assert _box_in_table(coupled, last[i], command[i], last[d], command[d]), (
+            coupled.independent,
+            (last[i], last[d]),
+            (command[i], command[d]),
+        )

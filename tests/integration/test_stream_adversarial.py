@@ -138,6 +138,37 @@ def test_adversarial_files_reach_the_robot_only_as_safe_commands(robot, tmp_path
             assert values[NAO_V6.index("RHipYawPitch")] == values[NAO_V6.index("LHipYawPitch")]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("rate", ["50", "83.333"])
+def test_pairs_moving_along_a_sloped_table_edge_never_leave_it(robot, tmp_path, capsys, rate):
+    # Every command in its table, the motion between not: the head and the ankles walk
+    # their tables' sloped lower edges, and the simulated NAO moves each joint at its own
+    # speed (HeadPitch and LAnklePitch outrun their partners). The straight-line check
+    # let 3-8 such excursions through at 50 Hz; the motion box must let none.
+    url, mock_robot = robot
+    t = _times(3.6)
+    phase = (t // 0.6) % 2 == 0
+    path = tmp_path / "edges.npz"
+    np.savez(
+        path,
+        time=t,
+        HeadYaw=np.where(phase, 0.76, 0.45),
+        HeadPitch=np.full(len(t), -0.7),
+        LAnklePitch=np.where(phase, -0.70, -0.84),
+        LAnkleRoll=np.full(len(t), -0.40),
+        RAnklePitch=np.where(phase, -0.70, -0.84),
+        RAnkleRoll=np.full(len(t), 0.40),
+    )
+    mock_robot.reset()
+    assert _stream(path, url, tmp_path, "--rate", rate) == 0
+    capsys.readouterr()
+    assert mock_robot.getViolations(0) == []
+    summary = summarize(read_telemetry(tmp_path / "run.telemetry"))
+    reasons = {r for per_joint in summary.clamps.values() for r in per_joint}
+    assert "coupled_motion" in reasons
+    assert len(_received_set_angles(mock_robot)) >= summary.commands - 2
+
+
 @pytest.mark.parametrize(
     "content, message",
     [
