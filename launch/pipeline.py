@@ -699,6 +699,10 @@ def _check(report: RunReport, config: LaunchConfig, result: LiveResult) -> None:
         report.failures.append(f"the robot recorded {violations} limit violation(s)")
     if not result.frames:
         report.failures.append("no human frame reached the pipeline")
+    events = report.rate.get("events") or {}
+    unsent = events.get("send_error", 0) + events.get("connection_lost", 0)
+    if unsent:
+        report.failures.append(f"{unsent} command(s) could not be sent to the robot")
     margin = report.balance.get("min_margin_m")
     if margin is not None and margin < 0 and not config.safety_test.enabled:
         report.warnings.append(

@@ -42,7 +42,12 @@ from typing import Protocol
 
 import numpy as np
 
-from robot.exceptions import ConnectionLostError, RobotError, RobotTimeoutError
+from robot.exceptions import (
+    ConnectionLostError,
+    RobotConnectionError,
+    RobotError,
+    RobotTimeoutError,
+)
 from robot.joints import NAO_V6, JointTable
 from robot.rate import FixedRate, Tick
 from robot.realtime import (
@@ -58,6 +63,11 @@ from robot.smoothing import JerkLimitedSmoother
 from robot.telemetry import TelemetryWriter
 
 MODES = ("run", "hold", "blend", "estop", "stopping")
+
+
+MAX_CONSECUTIVE_SEND_ERRORS = 25
+"""Failed sends in a row that end a run (0.3 s at 83.3 Hz): a robot that refuses every
+command is not being driven, and the run says so instead of streaming to nowhere."""
 
 
 class StreamerError(RobotError):
@@ -205,6 +215,7 @@ class _Prepared:
     now: float
     woke: float
     skipped: int
+    previous: np.ndarray  # the filter's last command before this one (restored if unsent)
 
 
 @dataclass
@@ -212,9 +223,10 @@ class StreamerStats:
     """Counters of a run (also in the telemetry).
 
     Attributes:
-        ticks: commands sent.
+        ticks: ticks whose command was sent (a failed send is not one).
         missed: ticks skipped.
-        send_errors: sends that raised.
+        send_errors: sends that raised (``MAX_CONSECUTIVE_SEND_ERRORS`` in a row end
+            the run).
         read_errors: measured reads that raised or were malformed.
         modes: commands per mode.
     """
@@ -286,6 +298,7 @@ class Streamer:
         self._reader: threading.Thread | None = None
         self._reader_stop = threading.Event()
         self._reader_error: BaseException | None = None
+        self._consecutive_send_errors = 0
         self._sent_event = threading.Event()  # the reader reads right after each send
         self._last_sent: float | None = None
         self.tuning_warnings: tuple[str, ...] = ()
@@ -451,7 +464,16 @@ class Streamer:
         if measured is None:
             self.stats.read_errors += 1
             return None
-        measured = np.array(measured, dtype=float)
+        try:
+            measured = np.array(measured, dtype=float)
+        except (TypeError, ValueError) as exc:
+            self.stats.read_errors += 1
+            self._event(now, "read_error", f"malformed measurement: {exc}")
+            return None
+        if measured.shape != (len(self.names),):
+            self.stats.read_errors += 1
+            self._event(now, "read_error", f"measurement of shape {measured.shape}")
+            return None
         if self.telemetry is not None:
             self.telemetry.measured(now, measured)
         return measured
@@ -466,8 +488,8 @@ class Streamer:
                 return
             try:
                 measured = self._read_once(self._clock())
-            except ConnectionLostError as exc:
-                self._reader_error = exc  # raised by the next tick
+            except BaseException as exc:  # lost, or anything unexpected: never die silently
+                self._reader_error = exc  # raised by the next tick, which ends the run
                 return
             if measured is not None:
                 self._measured = measured  # one reference swap: atomic for the tick
@@ -640,7 +662,24 @@ class Streamer:
         result = self.filter(request, elapsed, measured)
         if self._smoother is not None and mode == "run":
             self._smoother.resync(request, result.command, previous, elapsed)
-        return _Prepared(mode, request, result, now, woke, skipped)
+        return _Prepared(mode, request, result, now, woke, skipped, previous)
+
+    def _send_failed(self, prepared: _Prepared, exc: Exception) -> bool:
+        """A send that raised went out not at all: a partial message kills the connection
+        (the client then fails every later send as lost, which ends the run). So the
+        filter goes back to the command the robot last received, and the next command is
+        clamped against that one, never against one it did not get. Too many failures in
+        a row end the run."""
+        self.stats.send_errors += 1
+        self._consecutive_send_errors += 1
+        self._event(prepared.now, "send_error", f"{type(exc).__name__}: {exc}")
+        self.filter.last_command = prepared.previous
+        if self._consecutive_send_errors >= MAX_CONSECUTIVE_SEND_ERRORS:
+            raise StreamerError(
+                f"{self._consecutive_send_errors} sends in a row failed, the last with"
+                f" {type(exc).__name__}: {exc}"
+            ) from exc
+        return True
 
     def _send(self, prepared: _Prepared, tick: Tick) -> bool:
         """Send a prepared command now, log it with the send time. False when the loop ends."""
@@ -653,13 +692,13 @@ class Streamer:
                 self.telemetry.missed(sent_at, tick.index, late)
         try:
             self.sink.send(self.names, result.command)
-        except ConnectionLostError as exc:
+        except RobotConnectionError as exc:  # lost, or the session closed: nothing goes out
             self.stats.send_errors += 1
             self._event(now, "connection_lost", str(exc))
             raise
         except (RobotError, OSError) as exc:
-            self.stats.send_errors += 1
-            self._event(now, "send_error", f"{type(exc).__name__}: {exc}")
+            return self._send_failed(prepared, exc)
+        self._consecutive_send_errors = 0
         elapsed = sent_at - self._last_sent if self._last_sent is not None else self.rate.period
         self._last_sent = sent_at
         self._sent_event.set()

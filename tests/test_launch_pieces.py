@@ -307,3 +307,19 @@ def test_an_fnn_without_validation_data_is_warned_about(val_fraction, warned):
     lines: list[str] = []
     train_model(config, prepare_data(config), log=lines.append)
     assert any("val_fraction = 0 leaves the FNN" in line for line in lines) == warned
+
+
+def test_a_run_whose_commands_did_not_all_reach_the_robot_fails():
+    from types import SimpleNamespace
+
+    from launch.pipeline import _check
+    from launch.report import RunReport
+
+    config = SimpleNamespace(safety_test=SimpleNamespace(enabled=False))
+    result = SimpleNamespace(frames=[object()])
+    clean = RunReport(rate={"events": {"started": 1}})
+    _check(clean, config, result)
+    assert clean.passed
+    refused = RunReport(rate={"events": {"send_error": 3, "connection_lost": 1}})
+    _check(refused, config, result)
+    assert refused.failures == ["4 command(s) could not be sent to the robot"]

@@ -321,3 +321,92 @@ def test_background_read_connection_loss_ends_the_run():
     sink.release.set()
     with pytest.raises(ConnectionLostError, match="while reading"):
         streamer.join(timeout=10.0)
+
+
+class FailingSink(RecordingSink):
+    """Refuses the sends of chosen ticks (0-based call numbers) with ``error``."""
+
+    def __init__(self, clock, failing: set[int], error: Exception) -> None:
+        super().__init__(clock)
+        self.failing, self.error, self.calls = failing, error, 0
+
+    def send(self, names, angles) -> None:
+        self.calls += 1
+        if self.calls - 1 in self.failing:
+            raise self.error
+        super().send(names, angles)
+
+
+def test_a_failed_send_is_not_taken_as_the_last_command():
+    # 10 refused sends while the target is far away (and still fresh): the first command
+    # that gets through is one velocity step from the last one the robot did get, not 11.
+    clock = FakeClock(50.0)
+    sink = FailingSink(clock, set(range(5, 15)), OSError("no buffer space"))
+    streamer = Streamer(sink, StreamerConfig(), clock=clock, sleep=clock.sleep)
+    target = np.array(SAFE)
+    target[NAO_V6.index("HeadYaw")] = 1.5
+    streamer.set_target(target)
+    streamer.run(max_ticks=8)
+    assert streamer.stats.send_errors == 10
+    assert streamer.stats.ticks == 8 == len(sink.sent)
+    _assert_safe(sink.commands(), streamer.rate.period)  # steps between received commands
+    yaw = NAO_V6.index("HeadYaw")
+    gap = sink.sent[5][1][yaw] - sink.sent[4][1][yaw]
+    assert 0 < gap <= NAO_V6.max_velocity[yaw] * 0.9 * streamer.rate.period + 1e-12
+
+
+def test_sends_failing_in_a_row_end_the_run():
+    from robot.streamer import MAX_CONSECUTIVE_SEND_ERRORS
+
+    clock = FakeClock(50.0)
+    sink = FailingSink(clock, set(range(3, 1000)), OSError("no buffer space"))
+    streamer = Streamer(sink, StreamerConfig(), clock=clock, sleep=clock.sleep)
+    with pytest.raises(StreamerError, match=f"{MAX_CONSECUTIVE_SEND_ERRORS} sends in a row"):
+        streamer.run(max_ticks=100)
+    assert streamer.stats.send_errors == MAX_CONSECUTIVE_SEND_ERRORS
+    assert len(sink.sent) == 3
+
+
+def test_a_closed_session_ends_the_run():
+    from robot.exceptions import RobotConnectionError
+
+    clock = FakeClock(50.0)
+    sink = FailingSink(clock, {2}, RobotConnectionError("the session is closed"))
+    streamer = Streamer(sink, StreamerConfig(), clock=clock, sleep=clock.sleep)
+    with pytest.raises(RobotConnectionError, match="closed"):
+        streamer.run(max_ticks=10)
+    assert len(sink.sent) == 2
+
+
+class BrokenReadSink(RecordingSink):
+    """Answers the start posture, then ``answers`` in turn, then raises ``error``."""
+
+    def __init__(self, clock, answers, error) -> None:
+        super().__init__(clock)
+        self.answers, self.error, self.reads = list(answers), error, 0
+
+    def read_measured(self):
+        self.reads += 1
+        if self.reads == 1:
+            return self.position.copy()
+        if self.answers:
+            return self.answers.pop(0)
+        raise self.error
+
+
+def test_an_unexpected_error_in_the_background_reader_ends_the_run():
+    sink = BrokenReadSink(time.monotonic, [], ValueError("malformed answer"))
+    streamer = Streamer(sink, StreamerConfig(rate_hz=200.0, background_reads=True)).start()
+    with pytest.raises(ValueError, match="malformed answer"):
+        streamer.join(timeout=10.0)
+    assert streamer.done
+
+
+def test_malformed_measurements_are_read_errors():
+    clock = FakeClock(50.0)
+    answers = [[0.1, 0.2], ["a"] * N, np.zeros(N)]
+    sink = BrokenReadSink(clock, answers, RobotTimeoutError("no answer"))
+    streamer = Streamer(sink, StreamerConfig(), clock=clock, sleep=clock.sleep)
+    streamer.run(max_ticks=4)
+    assert streamer.stats.read_errors == 3  # the short one, the strings, the timeout
+    assert streamer.stats.ticks == 4
