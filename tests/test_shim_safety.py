@@ -461,3 +461,43 @@ def test_the_watchdog_never_makes_a_sitting_or_lying_robot_stand_up(posture, ble
     assert ("goToPosture" in backend.calls) is blends
     assert "rest" not in backend.calls and "setStiffnesses" not in backend.calls
     assert backend.calls[:4] == ["stopMove", "robotIsWakeUp", "getAngles", "setAngles"]
+
+
+def _box_in_table(coupled, start, end) -> bool:
+    xs = np.linspace(min(start[0], end[0]), max(start[0], end[0]), 2001)
+    lo, hi = coupled.bounds(xs)
+    low, high = min(start[1], end[1]), max(start[1], end[1])
+    return bool(np.all(lo - 1e-9 <= low) and np.all(high <= hi + 1e-9))
+
+
+@pytest.mark.parametrize(
+    ("independent", "dependent", "start", "goal", "push"),
+    [
+        ("HeadYaw", "HeadPitch", 0.76, 0.45, -0.7),  # down the head table's lower edge
+        ("LAnklePitch", "LAnkleRoll", -0.70, -0.84, -0.40),  # up the ankle's steep edge
+    ],
+)
+def test_a_pair_pushed_along_a_sloped_edge_moves_in_its_table_and_gets_there(
+    independent, dependent, start, goal, push
+):
+    # A client streams 83 Hz steps toward ``goal`` with the dependent pushed past the
+    # table. Each forwarded pair's box (the joints moving each at its own speed) must stay
+    # in the table, and the pair must still arrive (clamped onto the edge, it could not).
+    coupled = next(c for c in NAO_V6.coupled if c.independent == independent)
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index[independent]] = start
+    base[TABLE.index[dependent]] = float(coupled.bounds(start)[0]) + 0.01
+    net.set_base(base, 0.0)
+    names = [independent, dependent]
+    net.check_targets(names, [start, base[TABLE.index[dependent]]], 0.0)
+    last, t = (start, base[TABLE.index[dependent]]), 0.0
+    for k in range(1, 400):
+        t += 0.012
+        x = start + (goal - start) * min(1.0, k / 40)
+        out_joints, out = net.check_targets(names, [x, push], t)
+        sent = dict(zip(out_joints, out, strict=True))
+        now = (sent[independent], sent[dependent])
+        assert _box_in_table(coupled, last, now), (k, last, now)
+        last = now
+    assert last[0] == pytest.approx(goal, abs=1e-6)

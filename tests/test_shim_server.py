@@ -429,18 +429,46 @@ def test_non_finite_targets_hold_the_last_command(sim, start_shim):
     assert violations(sim) == []
 
 
+def _box_in_head_table(start, end) -> bool:
+    """Every point of the box two head joints pass moving each at its own speed."""
+    yaws = np.linspace(min(start[0], end[0]), max(start[0], end[0]), 2001)
+    lo, hi = NAO_V6.coupled[0].bounds(yaws)
+    low, high = min(start[1], end[1]), max(start[1], end[1])
+    return bool(np.all(lo - 1e-9 <= low) and np.all(high <= hi + 1e-9))
+
+
 def test_the_coupled_head_table_limits_pitch_at_the_commanded_yaw(sim, start_shim):
     shim = start_shim()
     with connect(shim) as session:
         motion = session.service("ALMotion")
         motion.wakeUp()
-        motion.setAngles("HeadPitch", -0.3, 0.1)  # low enough for every yaw
-        time.sleep(0.2)
+        motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, -0.3], 0.1)  # pitch low enough
+        wait_for(lambda: abs(motion.getAngles("HeadYaw", True)[0] - 2.0) < 1e-3, what="yaw 2.0")
         motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, 0.5], 0.1)
-    sent = forwarded(sim, "ALMotion.setAngles")[-1]
-    lo, hi = NAO_V6.coupled[0].bounds(2.0)
-    assert sent[1][0] == 2.0
-    assert sent[1][1] == pytest.approx(float(hi))
+        # The pitch is clamped a little inside the table at the commanded yaw.
+        sent = forwarded(sim, "ALMotion.setAngles")[-1]
+        lo, hi = NAO_V6.coupled[0].bounds(2.0)
+        assert sent[1][0] == 2.0
+        assert sent[1][1] == pytest.approx(float(hi) - 0.005)
+        wait_for(lambda: abs(motion.getAngles("HeadPitch", True)[0] - sent[1][1]) < 1e-3)
+    assert violations(sim) == []
+
+
+def test_a_step_whose_motion_box_leaves_the_head_table_is_shortened(sim, start_shim):
+    # From yaw 0, pitch -0.3 to (2.0, pitch up): at fraction 0.1 the pitch gets there in
+    # 0.8 s, the yaw in 2.4 s, so the head would cross the band at yaw 1.53 (pitch at most
+    # 0.2) with the pitch already up. The yaw stops where the whole box is in the table.
+    shim = start_shim()
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.setAngles(["HeadYaw", "HeadPitch"], [0.0, -0.3], 0.1)
+        wait_for(lambda: abs(motion.getAngles("HeadPitch", True)[0] + 0.3) < 1e-3)
+        motion.setAngles(["HeadYaw", "HeadPitch"], [2.0, 0.5], 0.1)
+        (y0, p0), (y1, p1) = (v for _, v, _ in forwarded(sim, "ALMotion.setAngles")[-2:])
+        assert y1 < 2.0 and _box_in_head_table((y0, p0), (y1, p1))
+        assert session.call("Shim.getStatus")["clamps"]["HeadPitch"]["coupled"] >= 1
+        wait_for(lambda: abs(motion.getAngles("HeadYaw", True)[0] - y1) < 1e-3, what="yaw")
     assert violations(sim) == []
 
 

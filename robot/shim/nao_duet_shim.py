@@ -610,7 +610,10 @@ class SafetyNet(object):
                 )
                 if c.dependent not in new:
                     out_joints.append(c.dependent)
-                new[c.dependent] = _clip(d, lo, hi)
+                # A little inside the edge: a pair clamped onto a sloped edge could not
+                # move along it (its box would poke out at once).
+                room = min(COUPLED_CLAMP_MARGIN, (hi - lo) / 4.0)
+                new[c.dependent] = _clip(d, lo + room, hi - room)
         self._keep_coupled_paths(new, changes)
         self._settle(changes)
         self.commands += 1
@@ -638,14 +641,18 @@ class SafetyNet(object):
         return out_joints, [new[j] for j in out_joints]
 
     def _keep_coupled_paths(self, new, changes):
-        """Shorten a step whose straight path from the last command leaves a coupled range.
+        """Shorten a step whose motion from the last command may leave a coupled range.
 
-        Both ends are in range by now, but a long step (a direct ``setAngles`` after a
-        pause) can cross a narrow band of the table: yaw 0 -> 2.0 rad with the pitch
-        resting at 0.3 passes 1.53 rad, where the pitch may reach only 0.2. The step of
-        the pair (the independent joint and the dependent one) is scaled back along its
-        line to the longest part that stays in range; the small steps of a stream,
-        which keep a margin inside the tables, are left as they are.
+        Both ends are in range by now, but NAOqi moves each joint to its new target at
+        its own speed, in any order, so the pair passes anywhere in the box spanned by
+        the last and the new values: the pitch of a head turning along the table's
+        sloped lower edge arrives first, where the yaw does not allow it yet; a long step
+        (yaw 0 -> 2.0 rad with the pitch resting at 0.3) crosses the narrow band at
+        1.53 rad, where the pitch may reach only 0.2. The pair's step is scaled back
+        along its line to the longest part whose box stays in range. The streamer's
+        steps keep a margin inside the tables and pass as they are; out-of-range
+        dependents are clamped ``COUPLED_CLAMP_MARGIN`` inside, so a pair pushed along an
+        edge still advances.
         """
         table, index = self.table, self.table.index
         for c in table.coupled:
@@ -657,16 +664,17 @@ class SafetyNet(object):
                 continue  # no base: nothing to draw a path from
             x1, d1 = new.get(c.independent, x0), new.get(c.dependent, d0)
             lo_d, hi_d = table.lower[i], table.upper[i]
-            if _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, 0.0) is not None:
+            if _box_violation(c, lo_d, hi_d, x0, d0, x0, d0) is not None:
                 continue  # starting outside (a measured base): the way back is the target
-            hit = _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, 1.0)
+            hit = _box_violation(c, lo_d, hi_d, x0, d0, x1, d1)
             if hit is None:
                 continue
             good, bad = 0.0, 1.0
-            for _ in range(30):  # bisection: the share of the step that stays in range
+            for _ in range(30):  # bisection: the share of the step whose box is in range
                 mid = (good + bad) / 2
+                xe, de = x0 + mid * (x1 - x0), d0 + mid * (d1 - d0)
                 # 1e-9 rad of room, so that the shortened step is inside, not on, the edge.
-                if _segment_violation(c, lo_d, hi_d, x0, d0, x1, d1, mid, -1e-9) is None:
+                if _box_violation(c, lo_d, hi_d, x0, d0, xe, de, -1e-9) is None:
                     good = mid
                 else:
                     bad = mid
@@ -674,8 +682,9 @@ class SafetyNet(object):
                 changes,
                 c.dependent,
                 "coupled",
-                "the path from (%s %.6g, %s %.6g) to (%.6g, %.6g) rad leaves the coupled"
-                " range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the step kept"
+                "the motion from (%s %.6g, %s %.6g) to (%.6g, %.6g) rad may leave the"
+                " coupled range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the"
+                " step kept"
                 % (
                     c.independent,
                     x0,
@@ -684,11 +693,11 @@ class SafetyNet(object):
                     x1,
                     d1,
                     c.independent,
-                    hit[1],
+                    hit[0],
                     c.dependent,
+                    hit[1],
                     hit[2],
                     hit[3],
-                    hit[4],
                     100 * good,
                 ),
             )
@@ -859,6 +868,11 @@ def _interp(t, ts, vs):
 
 
 PATH_SUBDIVISIONS = 8
+COUPLED_CLAMP_MARGIN = 0.005
+"""How far inside a coupled range [rad] an out-of-range dependent is clamped (at most a
+quarter of the range): on the edge itself, a pair pushed along a sloped edge could not
+move, since each step's box would leave the range. Half the streamer's 0.01 rad, so the
+streamer's commands are never clamped again."""
 """Extra samples per interval of a coupled path check: NAOqi interpolates keyframes
 smoothly, not linearly, so the exact-for-lines grid is refined."""
 
@@ -897,13 +911,28 @@ def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da, slack=1
     return None
 
 
-def _segment_violation(table, dep_lower, dep_upper, x0, d0, x1, d1, scale, slack=1e-9):
-    """:func:`coupled_path_violation` along the first ``scale`` of the line
-    ``(x0, d0) -> (x1, d1)`` [rad]."""
-    xe, de = x0 + scale * (x1 - x0), d0 + scale * (d1 - d0)
-    return coupled_path_violation(
-        table, dep_lower, dep_upper, [0.0, 1.0], [x0, xe], [0.0, 1.0], [d0, de], slack
-    )
+def _box_violation(table, dep_lower, dep_upper, x0, d0, x1, d1, slack=1e-9):
+    """Where the box ``[x0, x1] x [d0, d1]`` [rad] (every point two joints moving each to
+    its target, in any order, can pass) leaves a coupled range, or None.
+
+    The bounds are linear between the table's breakpoints, so their extremes over the
+    independent's interval are at its ends or at breakpoints inside it: the check is
+    exact. ``slack`` [rad]: how far outside still counts as inside (negative: room).
+
+    Returns:
+        ``(x, d, lo, hi)``: the independent angle of the tightest bound and the corner of
+        the box beyond it, or None.
+    """
+    a, b = min(x0, x1), max(x0, x1)
+    low, high = min(d0, d1), max(d0, d1)
+    for x in [a, b] + [p for p in table.breakpoints if a < p < b]:
+        lo, hi = table.bounds(x)
+        lo, hi = max(lo, dep_lower), min(hi, dep_upper)
+        if low < lo - slack:
+            return x, low, lo, hi
+        if high > hi + slack:
+            return x, high, lo, hi
+    return None
 
 
 # -------------------------------------------------------------------- NAOqi backends
