@@ -312,7 +312,12 @@ class AngleFeatures:
             self._set_lengths(lengths)
 
     def _set_lengths(self, lengths: np.ndarray) -> None:
-        values = np.array(lengths, dtype=np.float64)
+        try:
+            values = np.array(lengths, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise FeatureError(
+                f"bone lengths must be {len(HUMAN_BONES)} numbers in metres, got {lengths!r:.80}"
+            ) from exc
         if values.shape != (len(HUMAN_BONES),) or not np.all(np.isfinite(values)):
             raise FeatureError(
                 f"bone lengths must be {len(HUMAN_BONES)} finite values in metres, got "
@@ -518,5 +523,5 @@ def features_from_json(description: dict[str, Any]) -> PositionFeatures | AngleF
     if isinstance(encoder, AngleFeatures):
         lengths = description.get("bone_lengths_m")
         if lengths is not None:
-            encoder._set_lengths(np.asarray(lengths, dtype=np.float64))
+            encoder._set_lengths(lengths)
     return encoder

@@ -78,6 +78,12 @@ class Mapping:
             value = np.array(self.weights[name], dtype=np.float64)
             if not np.all(np.isfinite(value)):
                 raise InteractionError(f"mapping weight {name} holds NaN or inf")
+            vector = name.endswith(".bias")
+            if value.ndim != (1 if vector else 2):
+                raise InteractionError(
+                    f"mapping weight {name} must be a {'vector' if vector else 'matrix'},"
+                    f" got shape {value.shape}"
+                )
             value.setflags(write=False)
             weights[name] = value
         hidden, n_in = weights["hidden.weight"].shape

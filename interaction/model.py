@@ -343,8 +343,8 @@ def register_feature_kind(kind: str, from_json: Callable[[dict[str, Any]], Any])
 
 
 def _features_from_json(description: Any, role: str) -> PostureFeatures:
-    if not isinstance(description, dict) or "kind" not in description:
-        raise ModelFileError(f"model {role} features must be a dict with 'kind'")
+    if not isinstance(description, dict) or not isinstance(description.get("kind"), str):
+        raise ModelFileError(f"model {role} features must be a dict with a 'kind' string")
     loader = _FEATURE_LOADERS.get(description["kind"])
     if loader is None:
         raise ModelFileError(
@@ -510,7 +510,8 @@ def _require(document: dict[str, Any], key: str, kind: type, where: str) -> Any:
     if key not in document:
         raise ModelFileError(f"{where}: missing key {key!r}")
     value = document[key]
-    if not isinstance(value, kind):
+    # bool is an int subclass: a format_version of true would pass as 1.
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
         raise ModelFileError(f"{where}: key {key!r} must be a {kind.__name__}")
     return value
 
@@ -549,7 +550,7 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
         document = json.loads(json_path.read_text())
     except FileNotFoundError as exc:
         raise ModelFileError(f"model file {json_path} does not exist") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise ModelFileError(f"model file {json_path} is not readable JSON: {exc}") from exc
     if not isinstance(document, dict) or document.get("format") != FORMAT_NAME:
         raise ModelFileError(f"{where} is not a {FORMAT_NAME} file (no matching 'format')")
@@ -657,6 +658,11 @@ def _check_consistent(model: InteractionModel, where: str) -> None:
     for what, a, b in checks:
         if a != b:
             raise ModelFileError(f"model {where}: {what} dimension {a} does not match {b}")
+    if getattr(model.reactor_features, "lengths", ()) is None:  # it must decode skeletons
+        raise ModelFileError(
+            f"model {where}: the reactor's angle features have no bone lengths"
+            " (reactor_features.bone_lengths_m)"
+        )
 
 
 def _split_validation(n: int, fraction: float, seed: int) -> tuple[list[int], list[int]]:

@@ -63,6 +63,10 @@ class PostureSpace:
         values = [mean, components, explained, np.array([total_variance])]
         if not all(np.all(np.isfinite(v)) for v in values) or total_variance < 0:
             raise PostureSpaceError("posture space arrays must be finite, total variance >= 0")
+        if np.any(explained < 0) or explained.sum() > total_variance * (1 + 1e-9) + 1e-12:
+            raise PostureSpaceError(
+                "posture space variances must be >= 0 and at most the total variance"
+            )
         self.mean = mean
         self.components = components
         self.explained_variance = explained

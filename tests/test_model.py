@@ -267,3 +267,62 @@ def test_reactor_encoder_is_pluggable_and_survives_save_load(recordings, tmp_pat
     assert isinstance(loaded.reactor_features, HandHeights)
     actor = recordings[0].actor
     np.testing.assert_array_equal(loaded.predict_features(actor), model.predict_features(actor))
+
+
+@pytest.fixture(scope="module")
+def angle_model(recordings):
+    config = ModelConfig(epochs=3, actor_features="angles", reactor_features="angles")
+    return fit_interaction_model(recordings, config)
+
+
+def _set_in(doc, path, value):
+    for key in path[:-1]:
+        doc = doc[key]
+    doc[path[-1]] = value
+
+
+def _reshaped(name, shape):
+    return lambda arrays: arrays.update({name: arrays[name].reshape(shape)})
+
+
+@pytest.mark.parametrize(
+    ("json_edit", "array_edit", "match"),
+    [
+        ((("reactor_features", "bone_lengths_m"), "abc"), None, "bone lengths must be 14 numbers"),
+        ((("reactor_features", "bone_lengths_m"), {"a": 1}), None, "bone lengths must be 14"),
+        ((("reactor_features", "bone_lengths_m"), None), None, "have no bone lengths"),
+        ((("actor_features", "kind"), ["angles"]), None, "a 'kind' string"),
+        ((("format_version",), True), None, "'format_version' must be a int"),
+        (None, ("mapping.net.hidden.weight", (-1,)), "hidden.weight must be a matrix"),
+        (None, ("mapping.net.hidden.weight", (1, -1)), None),  # a matrix of the wrong size
+        (None, ("actor_space.explained_variance", None), "variances must be >= 0"),
+    ],
+)
+def test_crafted_files_with_a_matching_checksum_are_refused_clearly(
+    angle_model, tmp_path, json_edit, array_edit, match
+):
+    # Each file's arrays still match the checksum in its JSON: only the content is wrong.
+    import hashlib
+
+    json_path, tensor_path, doc = _saved(angle_model, tmp_path)
+    if array_edit is not None:
+        arrays = dict(safetensors.numpy.load_file(str(tensor_path)))
+        name, shape = array_edit
+        if shape is None:
+            arrays[name] = -arrays[name]
+        else:
+            _reshaped(name, shape)(arrays)
+        safetensors.numpy.save_file(arrays, str(tensor_path))
+        doc["tensors"]["sha256"] = hashlib.sha256(tensor_path.read_bytes()).hexdigest()
+    if json_edit is not None:
+        _set_in(doc, *json_edit)
+    json_path.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match=match):
+        load_model(json_path)
+
+
+def test_json_nested_too_deep_is_refused_as_unreadable(tmp_path):
+    json_path, _ = model_paths(tmp_path / "deep")
+    json_path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ModelFileError, match="not readable JSON"):
+        load_model(json_path)
