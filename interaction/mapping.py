@@ -191,10 +191,15 @@ class Mapping:
             )
         if self.extra_inputs:
             extra = np.asarray(extra if extra is not None else np.zeros((0, 0)), dtype=float)
-            if extra.shape != (len(z), self.extra_inputs) or not np.isfinite(extra).all():
+            if extra.shape != (len(z), self.extra_inputs):
                 raise InteractionError(
-                    f"mapping needs {self.extra_inputs} finite extra inputs per frame (the"
-                    f" actor's place), shape ({len(z)}, {self.extra_inputs}), got {extra.shape}"
+                    f"mapping needs {self.extra_inputs} extra inputs per frame (the actor's"
+                    f" place), shape ({len(z)}, {self.extra_inputs}), got {extra.shape}"
+                )
+            if not np.isfinite(extra).all():
+                raise InteractionError(
+                    "mapping extra inputs (the actor's place) hold NaN or inf in"
+                    f" {int((~np.isfinite(extra)).any(axis=1).sum())} frame(s)"
                 )
         x = self.input_scaling.apply(self.inputs(z, self.history, extra))
         w = self.weights

@@ -200,9 +200,10 @@ class ModelConfig:
             the mirrors too (see :func:`fit_interaction_model`).
         validation: ``"participants"`` (default): the validation split holds out whole
             participants, drawn at random until at least ``val_fraction`` of the
-            recordings are held out (whole recordings when the data name no people, or
-            when every recording has the same person); ``"recordings"``: random whole
-            recordings.
+            recordings are held out, skipping a person who is in every recording left
+            (whole recordings when the data name no people, or when no person can be
+            held out); ``"recordings"``: random whole recordings, ``val_fraction`` of
+            them rounded (at least one).
     """
 
     net: str = "fnn"
@@ -695,8 +696,13 @@ def _split_by_participant(
     held: set[str] = set()
     val: list[int] = []
     for person in np.random.default_rng(seed).permutation(people):
+        with_person = [
+            i for i, r in enumerate(recordings) if (held | {str(person)}) & set(r.participants)
+        ]
+        if len(with_person) >= n:
+            continue  # in every recording left: holding them out leaves nothing to train on
         held.add(str(person))
-        val = [i for i, r in enumerate(recordings) if held & set(r.participants)]
+        val = with_person
         if len(val) >= fraction * n:
             break
     if not val or len(val) >= n:
@@ -888,8 +894,23 @@ def fit_interaction_model(
 
     windows = [inputs(f, p, history) for f, p in zip(actor_feats, places, strict=True)]
     targets = [reactor_space.project(f) for f in reactor_feats]
-    fit_scaling = MinMaxScaling.fit_symmetric if cfg.scaling == "symmetric" else MinMaxScaling.fit
-    in_scaling = fit_scaling(np.concatenate(windows))
+    n_place = 0 if places[0] is None else np.shape(places[0])[1]
+
+    def fit_scaling(data: np.ndarray, n_place: int = 0) -> MinMaxScaling:
+        """mapminmax (or symmetric) bounds; the last ``n_place`` columns are the place."""
+        if cfg.scaling != "symmetric":
+            return MinMaxScaling.fit(data)
+        scaling = MinMaxScaling.fit_symmetric(data)
+        if not n_place:
+            return scaling
+        # The place is not a zero-mean posture: its bounds stay the training range, to
+        # which live inputs are clipped (symmetric ones would let -max..max through).
+        plain = MinMaxScaling.fit(data)
+        low, high = np.array(scaling.low), np.array(scaling.high)
+        low[-n_place:], high[-n_place:] = plain.low[-n_place:], plain.high[-n_place:]
+        return MinMaxScaling(low, high)
+
+    in_scaling = fit_scaling(np.concatenate(windows), n_place)
     out_scaling = fit_scaling(np.concatenate(targets))
     x = [in_scaling.apply(w) for w in windows]
     y = [out_scaling.apply(t) for t in targets]
@@ -920,12 +941,23 @@ def fit_interaction_model(
             )
         elif linear_history is None:
             linear_history = history
+    for name, window, given in (
+        ("history", history, cfg.history),
+        ("linear_history", linear_history, cfg.linear_history),
+    ):
+        if given is None and window >= shortest.frames:  # a default; given ones are checked above
+            raise InteractionError(
+                f"the default {name} {window} ({cfg.net}, {', '.join(interactions)}) must be"
+                f" shorter than the shortest training recording, {shortest.source}"
+                f" ({shortest.frames} frames at {cfg.fps:g} Hz): set {name} to at most"
+                f" {shortest.frames - 1}"
+            )
     x_linear, linear_scaling = x, None
     if linear_history != history:
         linear_windows = [
             inputs(f, p, linear_history) for f, p in zip(actor_feats, places, strict=True)
         ]
-        linear_scaling = fit_scaling(np.concatenate(linear_windows))
+        linear_scaling = fit_scaling(np.concatenate(linear_windows), n_place)
         x_linear = [linear_scaling.apply(w) for w in linear_windows]
     if shortcut_kind in ("ridge", "blend"):
         # On every training recording: the closed form needs no validation split (its

@@ -290,8 +290,13 @@ class SequenceObjective:
         self._sizes = [p.numel() for _, p in net.named_parameters()]
         self.n_weights = int(sum(self._sizes))
         self.w0 = flat_weights(net)
-        if len(inputs) == 0:
-            raise InteractionError("training needs at least one sequence")
+        if len(inputs) == 0 or sum(np.shape(x)[0] for x in inputs) == 0:
+            raise InteractionError("training needs at least one sequence with frames")
+        if val_inputs and val_targets is not None and len(val_inputs) == len(val_targets):
+            # Sequences without frames validate nothing; with none left, there is no
+            # validation (an empty set once scored NaN, and NaN never improved or failed).
+            kept = [(x, y) for x, y in zip(val_inputs, val_targets, strict=True) if len(x)]
+            val_inputs, val_targets = [x for x, _ in kept], [y for _, y in kept]
         self._train = self._pack(inputs, targets, "training")
         self._val = self._pack(val_inputs, val_targets, "validation") if val_inputs else None
         self.n_errors = int(self._train[2].sum().item()) * self._train[1].shape[-1]

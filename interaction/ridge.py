@@ -6,6 +6,7 @@ shortcut of a mapping net (:func:`interaction.model.fit_interaction_model`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -81,8 +82,13 @@ class RidgeMap:
         uty = u.T @ (y - y_mean)
         n = x.shape[0]
 
+        # Directions with no spread (a constant column, a copy of another) get no weight:
+        # with a penalty of 0 they would divide 0 by 0 or by rounding noise.
+        kept = s > max(x.shape) * np.finfo(np.float64).eps * (s[0] if s.size else 0.0)
+
         def solve(a: float) -> np.ndarray:
-            return vt.T @ ((s / (s * s + a))[:, None] * uty)
+            factor = np.divide(s, s * s + a, out=np.zeros_like(s), where=kept)
+            return vt.T @ (factor[:, None] * uty)
 
         if alpha is None and folds is not None:
             masks = [np.asarray(f, dtype=bool) for f in folds]
@@ -102,7 +108,9 @@ class RidgeMap:
             for a in RIDGE_GRID:
                 shrink = s * s / (s * s + a)
                 residual = (y - y_mean) - u @ (shrink[:, None] * uty)
-                gcv = float(np.sum(residual**2)) / (n - shrink.sum()) ** 2
+                # The intercept is fitted too: the hat matrix's trace is 1 + sum(shrink).
+                dof_left = float(n - 1 - shrink.sum())
+                gcv = float(np.sum(residual**2)) / dof_left**2 if dof_left > 0 else math.inf
                 if best is None or gcv < best[0]:
                     best = (gcv, a)
             alpha = best[1]

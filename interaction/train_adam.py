@@ -3,7 +3,7 @@
 This is the comparison the issue asks for: the paper's second-order trainers (trainlm,
 trainbr) against a first-order optimiser, at equal wall time if ``time_limit`` is set.
 With validation data the best-validation weights are kept and training stops after
-``max_fail`` checks without improvement, as trainlm does; ``weight_decay`` is an
+``max_fail`` checks that are worse (ties do not count), as trainlm does; ``weight_decay`` is an
 optional L2 penalty (an analogue of trainbr's alpha).
 """
 
@@ -75,7 +75,8 @@ def train_adam(
         clock: Monotonic clock in seconds (injectable for tests).
 
     Returns:
-        The best-validation weights (the last without validation data).
+        The best-validation weights; without validation data, the checked weights with
+        the lowest training error (as trainlm keeps without validation).
 
     Raises:
         InteractionError: ``w0`` has the wrong shape.
@@ -101,7 +102,10 @@ def _train_adam(
     reason = "maximum epoch reached"
     epoch = 0
     for epoch in range(cfg.epochs + 1):
-        if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
+        # The clock is read after every step (a check every 10 steps overran a 0.2 s limit
+        # by 72 %); the weights it stops at are checked like the others.
+        out_of_time = clock() - start >= cfg.time_limit
+        if epoch % cfg.check_every == 0 or epoch == cfg.epochs or out_of_time:
             w_np = w.detach().numpy().copy()
             perf = float(np.mean(problem.errors(w_np) ** 2))
             ve = problem.validation_errors(w_np)
@@ -113,12 +117,12 @@ def _train_adam(
             score = vperf if ve is not None else perf
             if score < best_score:
                 best_w, best_epoch, best_score, fails = w_np, epoch, score, 0
-            else:
+            elif score > best_score or not math.isfinite(score):  # ties are no failure
                 fails += 1
             if ve is not None and cfg.max_fail and fails >= cfg.max_fail:
                 reason = "validation stop"
                 break
-            if clock() - start >= cfg.time_limit:
+            if out_of_time:
                 reason = "maximum time elapsed"
                 break
         if epoch == cfg.epochs:

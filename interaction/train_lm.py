@@ -309,7 +309,7 @@ def _train_lm(
             vperf = _mse(ve)
             if vperf < best_score:
                 best_w, best_epoch, best_score, val_fail = w.copy(), epoch, vperf, 0
-            elif vperf > best_score:
+            elif vperf > best_score or not math.isfinite(vperf):  # NaN is no tie
                 val_fail += 1
         elif perf < best_score:
             best_w, best_epoch, best_score = w.copy(), epoch, perf
