@@ -547,8 +547,13 @@ class Streamer:
 
     def _read(self, now: float, index: int) -> np.ndarray | None:
         if self._reader is not None:
-            if self._reader_error is not None:
-                raise self._reader_error
+            error = self._reader_error
+            if isinstance(error, RobotError):
+                raise error
+            if error is not None:  # a bug or a broken sink: end the run, saying so
+                raise StreamerError(
+                    f"the background reader failed: {type(error).__name__}: {error}"
+                ) from error
             return self._measured
         if index % self.config.read_every:
             return self._measured

@@ -397,7 +397,7 @@ class BrokenReadSink(RecordingSink):
 def test_an_unexpected_error_in_the_background_reader_ends_the_run():
     sink = BrokenReadSink(time.monotonic, [], ValueError("malformed answer"))
     streamer = Streamer(sink, StreamerConfig(rate_hz=200.0, background_reads=True)).start()
-    with pytest.raises(ValueError, match="malformed answer"):
+    with pytest.raises(StreamerError, match="reader failed: ValueError: malformed answer"):
         streamer.join(timeout=10.0)
     assert streamer.done
 
