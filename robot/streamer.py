@@ -564,16 +564,20 @@ class Streamer:
 
     def _choose_mode(self, now: float) -> str:
         previous = self._mode
-        if self._stop_requested.is_set():
-            mode = "stopping"
+        stop = self._stop_requested.is_set()
+        if stop and not self._stop_blend:
+            mode = "stopping"  # at once, holding the last command
         elif previous == "estop":
             mode = "estop"
         else:
+            # Checked during the stop blend too: a trip then holds the robot where it is.
             reason = self.estop.check() if self.estop is not None else None
             if reason is not None:
                 mode = "estop"
                 self.stop_reason = reason
                 self._event(now, "estop", reason)
+            elif stop:
+                mode = "stopping"
             else:
                 with self._lock:
                     produced = self._target_time
@@ -722,7 +726,10 @@ class Streamer:
                 [(index(c.joint), c.reason.value, c.requested, c.sent) for c in result.clamps],
                 woke=prepared.woke,
             )
-        if mode == "stopping":
+        blending_to_stop = mode == "stopping" or (
+            mode == "estop" and self._stop_requested.is_set() and self._blend_from is not None
+        )
+        if blending_to_stop:
             reached = np.max(np.abs(result.command - self._safe)) < 1e-3
             timed_out = now - self._blend_since > self.config.blend_duration + 5.0
             if reached or timed_out:

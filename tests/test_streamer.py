@@ -410,3 +410,27 @@ def test_malformed_measurements_are_read_errors():
     streamer.run(max_ticks=4)
     assert streamer.stats.read_errors == 3  # the short one, the strings, the timeout
     assert streamer.stats.ticks == 4
+
+
+def test_an_estop_during_the_stop_blend_holds_the_robot_then_ends_at_the_safe_posture():
+    estop = SwitchEStop()
+    config = StreamerConfig(rate_hz=100.0, hold_time=0.1, blend_duration=0.5)
+    clock = FakeClock(50.0)
+    sink = RecordingSink(clock)
+    streamer = Streamer(sink, config, estop=estop, clock=clock, sleep=clock.sleep)
+    pose = STAND.copy()
+    pose[NAO_V6.index("LShoulderRoll")] = 1.2
+    for k in range(100):
+        streamer.set_target(pose)
+        streamer.run(max_ticks=k + 1)
+    streamer.stop()
+    streamer.run(max_ticks=110)  # ten ticks into the blend to the safe posture
+    assert streamer.mode == "stopping"
+    estop.reason = "STOP byte received"
+    streamer.run(max_ticks=115)
+    assert streamer.mode == "estop"
+    held = sink.commands()[-5:]
+    np.testing.assert_array_equal(held, np.repeat(held[:1], 5, axis=0))  # the blend halted
+    streamer.run()  # the e-stop's own blend, then the loop ends there
+    np.testing.assert_allclose(sink.commands()[-1], SAFE, atol=1e-3)
+    _assert_safe(sink.commands(), streamer.rate.period)
