@@ -23,8 +23,8 @@ The chain, in order (each change is reported as a :class:`Clamp`):
    The coupled range is narrowed by ``coupled_margin`` (at most a quarter of its width).
 6. **Coupled motion**: the joints of a pair reach a new command each at its own speed, in
    any order, so the whole box spanned by the last and the new values of the pair must
-   lie in the coupled range (not narrowed); else the independent's step is shortened
-   (:attr:`ClampReason.COUPLED_MOTION`).
+   lie in the coupled range narrowed by half of ``coupled_margin``; else the
+   independent's step is shortened (:attr:`ClampReason.COUPLED_MOTION`).
 
 Steps 4 to 6 only ever narrow windows that contain a valid value, so the output is
 always finite, inside the hard stops and within one velocity step of the last command,
@@ -35,6 +35,7 @@ toward them by one velocity step per tick: never a jump.
 
 from __future__ import annotations
 
+import bisect
 import enum
 import math
 from dataclasses import dataclass, field
@@ -383,9 +384,11 @@ def apply_limits(
     before = x.copy()
     for coupled in table.coupled:
         i, d = table.index(coupled.independent), table.index(coupled.dependent)
-        windows = ((soft_lo[d], soft_hi[d]), (hard_lo[d], hard_hi[d]))
-        x[i], x[d] = _within_motion_box(
-            limits, coupled, (float(last[i]), float(last[d])), (float(x[i]), float(x[d])), windows
+        x[i], x[d] = _pair_box(limits, coupled).keep_motion_inside(
+            (float(last[i]), float(last[d])),
+            (float(x[i]), float(x[d])),
+            ((float(soft_lo[i]), float(soft_hi[i])), (float(hard_lo[i]), float(hard_hi[i]))),
+            ((float(soft_lo[d]), float(soft_hi[d])), (float(hard_lo[d]), float(hard_hi[d]))),
         )
     _report(clamps, names, before, x, ClampReason.COUPLED_MOTION)
 
@@ -394,66 +397,121 @@ def apply_limits(
 
 
 _BOX_TOLERANCE = 1e-9
-"""Rounding allowed when a motion box touches a coupled range's edge [rad]."""
+"""Rounding allowed when a motion box touches its room's edge [rad]."""
+_BISECTIONS = 14
+"""Halvings of the independent's step when a box must be shortened (1/16384 of a step)."""
 
 
-def _box_fits(limits: Limits, coupled: CoupledLimit, xs: tuple, ds: tuple) -> bool:
-    """Whether the box ``[min xs, max xs] x [min ds, max ds]`` lies in the coupled range
-    (the table's own, not narrowed by the margin) and in the dependent's hard stops."""
-    a, b = min(xs), max(xs)
-    inner = coupled.breakpoints[(coupled.breakpoints > a) & (coupled.breakpoints < b)]
-    lo, hi = coupled.bounds(np.concatenate(([a, b], inner)))
-    dep = limits.table.index(coupled.dependent)
-    lower = max(float(lo.max()), float(limits.table.lower[dep]))
-    upper = min(float(hi.min()), float(limits.table.upper[dep]))
-    return lower - _BOX_TOLERANCE <= min(ds) and max(ds) <= upper + _BOX_TOLERANCE
+class _PairBox:
+    """One coupled table as plain floats, for step 6's many scalar queries (numpy's
+    per-call cost made a shortened step cost up to 2.7 ms).
 
-
-def _within_motion_box(
-    limits: Limits,
-    coupled: CoupledLimit,
-    last: tuple[float, float],
-    new: tuple[float, float],
-    dep_windows: tuple[tuple[float, float], ...],
-) -> tuple[float, float]:
-    """``new`` (independent, dependent), with the independent's step shortened until the
-    box spanned by ``last`` and the answer lies in the coupled range.
-
-    Each joint moves to its new target monotonically at its own speed (the simulated NAO
-    does, NAOqi's per-joint interpolation does), so the pair stays inside that box
-    whatever the order; a straight-line check would miss a dependent that arrives first.
-    Commands are kept ``coupled_margin`` inside the range and only the box must be in
-    the range itself, so a pair moving along a sloped edge still advances each tick. The
-    dependent of a shortened step is clamped to the narrowed range at the shortened
-    independent value and to its velocity window (the measured one when they meet).
-    A last command outside the range (a start posture) is left to step 5.
+    The box of a step must lie in the table narrowed by ``coupled_margin / 2`` (at most an
+    eighth of its width): commands keep ``coupled_margin`` inside, so a pair moving along
+    a sloped edge still advances, and the half left absorbs a command that arrives late,
+    when the joints head for the next one from a point the box did not cover.
     """
-    (x0, d0), (x1, d1) = last, new
-    if _box_fits(limits, coupled, (x0, x1), (d0, d1)):
-        return new
-    if not _box_fits(limits, coupled, (x0,), (d0,)):
-        return new
 
-    def dependent_at(x: float) -> float:
-        c_lo, c_hi = (float(v) for v in limits.coupled_bounds(coupled, np.array(x)))
-        for w_lo, w_hi in dep_windows:
+    def __init__(self, limits: Limits, coupled: CoupledLimit) -> None:
+        self.x = [float(v) for v in coupled.breakpoints]
+        self.lo = [float(v) for v in coupled.dependent_min]
+        self.hi = [float(v) for v in coupled.dependent_max]
+        dep = limits.table.index(coupled.dependent)
+        self.stop_lo, self.stop_hi = float(limits.table.lower[dep]), float(limits.table.upper[dep])
+        self.margin_lo, self.margin_hi = float(limits.lower[dep]), float(limits.upper[dep])
+        self.margin = float(limits.config.coupled_margin)
+
+    def table_at(self, x: float) -> tuple[float, float]:
+        """The table's own range of the dependent at ``x`` [rad]."""
+        xs, lo, hi = self.x, self.lo, self.hi
+        if x <= xs[0]:
+            return lo[0], hi[0]
+        if x >= xs[-1]:
+            return lo[-1], hi[-1]
+        k = bisect.bisect_right(xs, x)
+        t = (x - xs[k - 1]) / (xs[k] - xs[k - 1])
+        return lo[k - 1] + t * (lo[k] - lo[k - 1]), hi[k - 1] + t * (hi[k] - hi[k - 1])
+
+    def narrowed_at(self, x: float) -> tuple[float, float]:
+        """:meth:`Limits.coupled_bounds` at one ``x``: where commands are kept."""
+        lo, hi = self.table_at(x)
+        shrink = min(self.margin, (hi - lo) / 4)
+        return max(lo + shrink, self.margin_lo), min(hi - shrink, self.margin_hi)
+
+    def _room_at(self, x: float) -> tuple[float, float]:
+        lo, hi = self.table_at(x)
+        allowance = min(self.margin / 2, (hi - lo) / 8)
+        return max(lo + allowance, self.stop_lo), min(hi - allowance, self.stop_hi)
+
+    def fits(self, x0: float, x1: float, d0: float, d1: float) -> bool:
+        """Whether the box ``[x0, x1] x [d0, d1]`` (either order) lies in the room."""
+        a, b = (x0, x1) if x0 <= x1 else (x1, x0)
+        lower, upper = self._room_at(a)
+        lo_b, hi_b = self._room_at(b)
+        lower, upper = max(lower, lo_b), min(upper, hi_b)
+        xs = self.x
+        for k in range(bisect.bisect_right(xs, a), bisect.bisect_left(xs, b)):
+            lo_k, hi_k = self._room_at(xs[k])
+            lower, upper = max(lower, lo_k), min(upper, hi_k)
+        low, high = (d0, d1) if d0 <= d1 else (d1, d0)
+        return lower - _BOX_TOLERANCE <= low and high <= upper + _BOX_TOLERANCE
+
+    def _dependent_at(self, x: float, wanted: float, windows) -> float:
+        """``wanted`` in the narrowed range at ``x`` and in the first velocity window that
+        meets it; where none does, the point of the hard window nearest the range."""
+        c_lo, c_hi = self.narrowed_at(x)
+        for w_lo, w_hi in windows:
             if max(c_lo, w_lo) <= min(c_hi, w_hi):
-                return min(max(d1, c_lo, w_lo), c_hi, w_hi)
-        return d0  # no window meets the range here: hold
+                return min(max(wanted, c_lo, w_lo), c_hi, w_hi)
+        w_lo, w_hi = windows[-1]
+        return min(max(min(max(wanted, c_lo), c_hi), w_lo), w_hi)
 
-    best = (x0, dependent_at(x0))
-    if not _box_fits(limits, coupled, (x0,), (d0, best[1])):
-        best = (x0, d0)
-    low, high = 0.0, 1.0
-    for _ in range(24):  # bisection on the share of the independent's step kept
-        share = (low + high) / 2
-        x = x0 + share * (x1 - x0)
-        d = dependent_at(x)
-        if _box_fits(limits, coupled, (x0, x), (d0, d)):
-            low, best = share, (x, d)
-        else:
-            high = share
-    return best
+    def keep_motion_inside(self, last, new, ind_windows, dep_windows) -> tuple[float, float]:
+        """``new`` (independent, dependent) [rad], with the independent's step shortened
+        until the box spanned by ``last`` and the answer lies in the room.
+
+        Each joint moves to its new target monotonically at its own speed (the simulated
+        NAO does, NAOqi's per-joint interpolation does), so the pair stays inside that box
+        whatever the order; a check of the straight line would miss a dependent that
+        arrives first. The shortened independent stays in its window around the measured
+        angle where a fitting box allows it (else the hard window, as step 5); the
+        dependent is then clamped as :meth:`_dependent_at` says. A last command outside
+        the room (a start posture) is left to step 5.
+        """
+        (x0, d0), (x1, d1) = last, new
+        if self.fits(x0, x1, d0, d1) or not self.fits(x0, x0, d0, d0):
+            return new
+        soft_lo, soft_hi = ind_windows[0]
+        nearest = min(max(x0, soft_lo), soft_hi)  # the soft window's point nearest x0
+        floor = (nearest - x0) / (x1 - x0) if x1 != x0 else 0.0
+        floor = min(max(floor, 0.0), 1.0)
+        start = x0 + floor * (x1 - x0)
+        candidate = (start, self._dependent_at(start, d1, dep_windows))
+        if floor > 0 and not self.fits(x0, candidate[0], d0, candidate[1]):
+            floor = 0.0  # no fitting box in the soft window: the hard one, as step 5
+            candidate = (x0, self._dependent_at(x0, d1, dep_windows))
+        best = candidate if self.fits(x0, candidate[0], d0, candidate[1]) else (x0, d0)
+        low, high = floor, 1.0
+        for _ in range(_BISECTIONS):
+            share = (low + high) / 2
+            x = x0 + share * (x1 - x0)
+            d = self._dependent_at(x, d1, dep_windows)
+            if self.fits(x0, x, d0, d):
+                low, best = share, (x, d)
+            else:
+                high = share
+        return best
+
+
+_PAIR_BOXES: dict[tuple[int, int], _PairBox] = {}
+
+
+def _pair_box(limits: Limits, coupled: CoupledLimit) -> _PairBox:
+    key = (id(limits), id(coupled))
+    box = _PAIR_BOXES.get(key)
+    if box is None:
+        box = _PAIR_BOXES[key] = _PairBox(limits, coupled)
+    return box
 
 
 def safe_start(

@@ -616,3 +616,25 @@ def test_memory_log_is_bounded_and_the_record_file_keeps_everything(tmp_path, cl
     records = read_record(path).records
     assert sum(r["type"] == "call" for r in records) == 100
     assert sum(r["type"] == "violation" for r in records) == 100
+
+
+def test_a_reset_records_a_tick_that_still_fails(monkeypatch):
+    # Every run starts with MockRobot.reset: a judge still broken must still say so.
+    from threads import wait_for
+
+    nao = SimulatedNao(cycle=CYCLE)
+    ticks = []
+
+    def broken_tick():
+        ticks.append(1)
+        raise ValueError("boom")
+
+    monkeypatch.setattr(nao, "tick", broken_tick)
+    nao.start()
+    try:
+        wait_for(lambda: kinds(nao), what="the first record")
+        nao.call("MockRobot.reset", [])
+        wait_for(lambda: kinds(nao), what="the record after the reset")
+    finally:
+        nao.stop()
+    assert [k for k, _ in kinds(nao)] == ["simulator_error"]

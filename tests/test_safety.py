@@ -270,3 +270,32 @@ def test_a_pair_on_a_sloped_edge_reaches_its_target_and_every_step_stays_in_the_
     assert shortened > 0  # the straight step would have left the table
     assert last[i] == pytest.approx(-0.84, abs=1e-9)
     assert last[d] == pytest.approx(float(limits.coupled_bounds(ankle, np.array(-0.84))[0]))
+
+
+@pytest.mark.parametrize(
+    ("config", "period", "pair", "start", "goal"),
+    [
+        # launch/nao.toml's margins: the roll starts outside them, more than a step away.
+        (
+            SafetyConfig(margin=0.05, velocity_scale=0.5),
+            0.012,
+            "LAnkle",
+            (0.36, -0.39),
+            (0.6, -0.1),
+        ),
+        (SafetyConfig(velocity_scale=0.3), 0.012, "LAnkle", (0.35, -0.39788), (0.6, -0.1)),
+        (SafetyConfig(), 0.002, "Head", (0.0, 0.5149), (0.3, 0.3)),  # 500 Hz, pitch at its stop
+    ],
+)
+def test_a_pair_starting_outside_the_margins_still_reaches_its_target(
+    config, period, pair, start, goal
+):
+    # The motion-box step once put such a dependent back where it was, every tick.
+    ind, dep = ("HeadYaw", "HeadPitch") if pair == "Head" else ("LAnklePitch", "LAnkleRoll")
+    last = np.array(project_into_limits(np.zeros(N)))
+    last[IDX(ind)], last[IDX(dep)] = start
+    request = last.copy()
+    request[IDX(ind)], request[IDX(dep)] = goal
+    for _ in range(3000):
+        last = np.array(apply_limits(request, last, period, period, None, config).command)
+    assert (last[IDX(ind)], last[IDX(dep)]) == pytest.approx(goal, abs=1e-9)

@@ -501,3 +501,45 @@ def test_a_pair_pushed_along_a_sloped_edge_moves_in_its_table_and_gets_there(
         assert _box_in_table(coupled, last, now), (k, last, now)
         last = now
     assert last[0] == pytest.approx(goal, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("independent", "dependent", "start", "goal"),
+    [
+        ("HeadYaw", "HeadPitch", (0.0, 0.5149), (0.5, 0.0)),  # pitch at its stop, on the edge
+        # Found by fuzzing: bases on (or a hair inside) a table's edge.
+        (
+            "LAnklePitch",
+            "LAnkleRoll",
+            (-1.1313039047838567, 0.09084677510522432),
+            (-0.4930, 0.4166),
+        ),
+        ("LAnklePitch", "LAnkleRoll", (0.4687906153967305, -0.3153682893264377), (0.9227, 0.0261)),
+        (
+            "LAnklePitch",
+            "LAnkleRoll",
+            (0.810810090992155, -0.07776793874140747),
+            (-1.0516, -0.0805),
+        ),
+        ("HeadYaw", "HeadPitch", (-1.8526356850660526, -0.39937997033746436), (0.2524, 0.0207)),
+    ],
+)
+def test_a_direct_client_reaches_in_range_targets_from_on_or_near_an_edge(
+    independent, dependent, start, goal
+):
+    # A client sending one in-range target at 83 Hz: every forwarded step's box stays in
+    # the table, and the pair gets there (a shortened step once froze it on the edge).
+    coupled = next(c for c in NAO_V6.coupled if c.independent == independent)
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index[independent]], base[TABLE.index[dependent]] = start
+    net.set_base(base, 0.0)
+    last, t = start, 0.0
+    for _ in range(800):
+        t += 0.012
+        out_joints, out = net.check_targets([independent, dependent], list(goal), t)
+        sent = dict(zip(out_joints, out, strict=True))
+        now = (sent.get(independent, last[0]), sent.get(dependent, last[1]))
+        assert _box_in_table(coupled, last, now), (last, now)
+        last = now
+    assert last == pytest.approx(goal, abs=1e-6)

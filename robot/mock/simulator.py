@@ -999,6 +999,9 @@ class SimulatedNao:
         self.log.clear()
         with self._lock:
             self._forget_reference(list(range(self._n)))
+            # A new record: a pair still outside, or a tick still failing, is recorded again.
+            self._coupled_out = [False] * len(self._coupled)
+            self._tick_failures.clear()
 
     def _inject_fault(self, kind, params):
         if kind == "fall":

@@ -648,11 +648,11 @@ class SafetyNet(object):
         the last and the new values: the pitch of a head turning along the table's
         sloped lower edge arrives first, where the yaw does not allow it yet; a long step
         (yaw 0 -> 2.0 rad with the pitch resting at 0.3) crosses the narrow band at
-        1.53 rad, where the pitch may reach only 0.2. The pair's step is scaled back
-        along its line to the longest part whose box stays in range. The streamer's
-        steps keep a margin inside the tables and pass as they are; out-of-range
-        dependents are clamped ``COUPLED_CLAMP_MARGIN`` inside, so a pair pushed along an
-        edge still advances.
+        1.53 rad, where the pitch may reach only 0.2. The independent's step is then
+        shortened (bisection) to the longest part whose box stays in range, with the
+        dependent moved into range at the shortened value; at worst the independent
+        holds and the dependent still makes its own move, so the next step can go on.
+        The streamer's steps keep a margin inside the tables and pass as they are.
         """
         table, index = self.table, self.table.index
         for c in table.coupled:
@@ -669,13 +669,22 @@ class SafetyNet(object):
             hit = _box_violation(c, lo_d, hi_d, x0, d0, x1, d1)
             if hit is None:
                 continue
+            movable = c.dependent in new  # an uncommanded dependent stays where it is
             good, bad = 0.0, 1.0
-            for _ in range(30):  # bisection: the share of the step whose box is in range
+            # Holding the independent, the dependent heads for a value valid along the
+            # whole step asked for (so that the next command can take it), else at x0.
+            whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x1) if movable else d0
+            if _box_violation(c, lo_d, hi_d, x0, d0, x0, whole) is not None:
+                whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x0) if movable else d0
+            best = (x0, whole)
+            if _box_violation(c, lo_d, hi_d, x0, d0, x0, whole) is not None:
+                best = (x0, d0)
+            for _ in range(BOX_BISECTIONS):
                 mid = (good + bad) / 2
-                xe, de = x0 + mid * (x1 - x0), d0 + mid * (d1 - d0)
-                # 1e-9 rad of room, so that the shortened step is inside, not on, the edge.
-                if _box_violation(c, lo_d, hi_d, x0, d0, xe, de, -1e-9) is None:
-                    good = mid
+                xe = x0 + mid * (x1 - x0)
+                de = _dependent_in_range(c, lo_d, hi_d, d1, x0, xe) if movable else d0
+                if _box_violation(c, lo_d, hi_d, x0, d0, xe, de) is None:
+                    good, best = mid, (xe, de)
                 else:
                     bad = mid
             self._note(
@@ -684,7 +693,7 @@ class SafetyNet(object):
                 "coupled",
                 "the motion from (%s %.6g, %s %.6g) to (%.6g, %.6g) rad may leave the"
                 " coupled range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the"
-                " step kept"
+                " %s step kept"
                 % (
                     c.independent,
                     x0,
@@ -699,12 +708,13 @@ class SafetyNet(object):
                     hit[2],
                     hit[3],
                     100 * good,
+                    c.independent,
                 ),
             )
             if c.independent in new:
-                new[c.independent] = x0 + good * (x1 - x0)
-            if c.dependent in new:
-                new[c.dependent] = d0 + good * (d1 - d0)
+                new[c.independent] = best[0]
+            if movable:
+                new[c.dependent] = best[1]
 
     def check_trajectory(self, joints, angle_lists, time_lists, now):
         """Safe keyframes for ``angleInterpolation`` (absolute angles [rad], times [s]).
@@ -868,13 +878,15 @@ def _interp(t, ts, vs):
 
 
 PATH_SUBDIVISIONS = 8
+"""Extra samples per interval of a coupled path check: NAOqi interpolates keyframes
+smoothly, not linearly, so the exact-for-lines grid is refined."""
 COUPLED_CLAMP_MARGIN = 0.005
 """How far inside a coupled range [rad] an out-of-range dependent is clamped (at most a
 quarter of the range): on the edge itself, a pair pushed along a sloped edge could not
 move, since each step's box would leave the range. Half the streamer's 0.01 rad, so the
 streamer's commands are never clamped again."""
-"""Extra samples per interval of a coupled path check: NAOqi interpolates keyframes
-smoothly, not linearly, so the exact-for-lines grid is refined."""
+BOX_BISECTIONS = 20
+"""Halvings of the independent's step when its motion box must be shortened."""
 
 
 def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da, slack=1e-9):
@@ -909,6 +921,27 @@ def coupled_path_violation(table, dep_lower, dep_upper, xt, xa, dt_, da, slack=1
         if d < lo - slack or d > hi + slack:
             return t, x, d, lo, hi
     return None
+
+
+def _range_over(table, dep_lower, dep_upper, x0, x1):
+    """The dependent's range [rad] valid for every independent angle between ``x0`` and
+    ``x1`` (its bounds are linear between breakpoints: ends and inner breakpoints)."""
+    a, b = min(x0, x1), max(x0, x1)
+    lower, upper = dep_lower, dep_upper
+    for x in [a, b] + [p for p in table.breakpoints if a < p < b]:
+        lo, hi = table.bounds(x)
+        lower, upper = max(lower, lo), min(upper, hi)
+    return lower, upper
+
+
+def _dependent_in_range(table, dep_lower, dep_upper, d, x0, x1):
+    """``d`` [rad] if it is valid all the way from ``x0`` to ``x1``, else clamped
+    ``COUPLED_CLAMP_MARGIN`` inside that range (``d`` itself when the range is empty)."""
+    lo, hi = _range_over(table, dep_lower, dep_upper, x0, x1)
+    if lo <= d <= hi or lo > hi:
+        return d
+    room = min(COUPLED_CLAMP_MARGIN, (hi - lo) / 4.0)
+    return _clip(d, lo + room, hi - room)
 
 
 def _box_violation(table, dep_lower, dep_upper, x0, d0, x1, d1, slack=1e-9):
