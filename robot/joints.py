@@ -19,6 +19,7 @@ always equal to ``LHipYawPitch``; when both are commanded, the left one wins (Al
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -108,6 +109,21 @@ class CoupledLimit:
             )
         for a in arrays:
             a.setflags(write=False)
+        # Plain floats for bounds_at (numpy's per-call cost dominates one-point queries).
+        object.__setattr__(self, "_x", [float(v) for v in self.breakpoints])
+        object.__setattr__(self, "_lo", [float(v) for v in self.dependent_min])
+        object.__setattr__(self, "_hi", [float(v) for v in self.dependent_max])
+
+    def bounds_at(self, x: float) -> tuple[float, float]:
+        """:meth:`bounds` at one angle ``x`` [rad], as floats (same rule, no numpy)."""
+        xs, lo, hi = self._x, self._lo, self._hi
+        if x <= xs[0]:
+            return lo[0], hi[0]
+        if x >= xs[-1]:
+            return lo[-1], hi[-1]
+        k = bisect.bisect_right(xs, x) - 1
+        w = (x - xs[k]) / (xs[k + 1] - xs[k])
+        return lo[k] + w * (lo[k + 1] - lo[k]), hi[k] + w * (hi[k + 1] - hi[k])
 
     def bounds(self, independent_angle: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Range of the dependent joint at ``independent_angle`` [rad].

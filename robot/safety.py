@@ -403,7 +403,7 @@ _BISECTIONS = 14
 
 
 class _PairBox:
-    """One coupled table as plain floats, for step 6's many scalar queries (numpy's
+    """One coupled table for step 6's many one-point queries, in plain floats (numpy's
     per-call cost made a shortened step cost up to 2.7 ms).
 
     The box of a step must lie in the table narrowed by ``coupled_margin / 2`` (at most an
@@ -413,24 +413,12 @@ class _PairBox:
     """
 
     def __init__(self, limits: Limits, coupled: CoupledLimit) -> None:
+        self.table_at = coupled.bounds_at  # the table's own range at one angle [rad]
         self.x = [float(v) for v in coupled.breakpoints]
-        self.lo = [float(v) for v in coupled.dependent_min]
-        self.hi = [float(v) for v in coupled.dependent_max]
         dep = limits.table.index(coupled.dependent)
         self.stop_lo, self.stop_hi = float(limits.table.lower[dep]), float(limits.table.upper[dep])
         self.margin_lo, self.margin_hi = float(limits.lower[dep]), float(limits.upper[dep])
         self.margin = float(limits.config.coupled_margin)
-
-    def table_at(self, x: float) -> tuple[float, float]:
-        """The table's own range of the dependent at ``x`` [rad]."""
-        xs, lo, hi = self.x, self.lo, self.hi
-        if x <= xs[0]:
-            return lo[0], hi[0]
-        if x >= xs[-1]:
-            return lo[-1], hi[-1]
-        k = bisect.bisect_right(xs, x)
-        t = (x - xs[k - 1]) / (xs[k] - xs[k - 1])
-        return lo[k - 1] + t * (lo[k] - lo[k - 1]), hi[k - 1] + t * (hi[k] - hi[k - 1])
 
     def narrowed_at(self, x: float) -> tuple[float, float]:
         """:meth:`Limits.coupled_bounds` at one ``x``: where commands are kept."""

@@ -105,3 +105,10 @@ def test_broken_table_file_gives_clear_error(tmp_path):
     bad.write_text(json.dumps(raw))
     with pytest.raises(LimitDefinitionError, match="KeyError"):
         load_joint_table(bad)
+
+
+def test_scalar_coupled_bounds_equal_the_array_ones():
+    for limit in NAO_V6.coupled:
+        for x in np.linspace(limit.breakpoints[0] - 0.5, limit.breakpoints[-1] + 0.5, 400):
+            lo, hi = limit.bounds(x)
+            assert limit.bounds_at(float(x)) == pytest.approx((float(lo), float(hi)), abs=1e-12)

@@ -11,7 +11,7 @@ import pytest
 from robot.exceptions import ArgumentError, NoSuchMethodError, RemoteError
 from robot.joints import JOINT_NAMES, NAO_V6
 from robot.mock.record import read_record
-from robot.mock.simulator import VELOCITY_TOLERANCE, SimulatedNao, _ScalarBounds
+from robot.mock.simulator import VELOCITY_TOLERANCE, SimulatedNao
 from robot.naoqi_api import METHODS, REQUIRED, SERVICES
 
 CYCLE = 0.012
@@ -251,17 +251,22 @@ def test_the_tick_thread_records_joints_leaving_a_coupled_table(tmp_path):
         nao.stop()
 
 
-def test_a_failing_tick_is_recorded_once_and_the_thread_keeps_ticking(monkeypatch):
-    from threads import wait_for
-
-    nao = SimulatedNao(cycle=CYCLE)
-    ticks = []
+def _with_a_broken_tick(monkeypatch) -> tuple[SimulatedNao, list[int]]:
+    """A simulated NAO whose every tick raises; the list counts the ticks."""
+    nao, ticks = SimulatedNao(cycle=CYCLE), []
 
     def broken_tick():
         ticks.append(1)
         raise ValueError("boom")
 
     monkeypatch.setattr(nao, "tick", broken_tick)
+    return nao, ticks
+
+
+def test_a_failing_tick_is_recorded_once_and_the_thread_keeps_ticking(monkeypatch):
+    from threads import wait_for
+
+    nao, ticks = _with_a_broken_tick(monkeypatch)
     nao.start()
     try:
         wait_for(lambda: len(ticks) >= 5, what="five ticks")
@@ -574,14 +579,6 @@ def test_command_log_pages(sim):
         sim.call("MockRobot.getCommandLog", [0, -1])
 
 
-def test_scalar_coupled_bounds_equal_the_joint_tables():
-    for limit in NAO_V6.coupled:
-        fast = _ScalarBounds(limit)
-        for x in np.linspace(limit.breakpoints[0] - 0.5, limit.breakpoints[-1] + 0.5, 400):
-            lo, hi = limit.bounds(x)
-            assert fast(float(x)) == pytest.approx((float(lo), float(hi)), abs=1e-12)
-
-
 def test_stiffness_interpolation_shapes(sim, clock):
     sim.call("ALMotion.stiffnessInterpolation", ["HeadYaw", [0.5, 1.0], [1.0, 2.0]])
     sim.call("ALMotion.stiffnessInterpolation", ["LArm", 0.8, 1.0])
@@ -622,14 +619,7 @@ def test_a_reset_records_a_tick_that_still_fails(monkeypatch):
     # Every run starts with MockRobot.reset: a judge still broken must still say so.
     from threads import wait_for
 
-    nao = SimulatedNao(cycle=CYCLE)
-    ticks = []
-
-    def broken_tick():
-        ticks.append(1)
-        raise ValueError("boom")
-
-    monkeypatch.setattr(nao, "tick", broken_tick)
+    nao, _ = _with_a_broken_tick(monkeypatch)
     nao.start()
     try:
         wait_for(lambda: kinds(nao), what="the first record")

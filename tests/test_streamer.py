@@ -161,13 +161,18 @@ def test_estop_stops_producer_targets_on_the_next_tick_and_reaches_the_safe_post
     assert summary.modes["estop"] == 151
 
 
-def test_stop_blends_to_the_safe_posture_then_ends():
-    streamer, sink, clock = _make(StreamerConfig(rate_hz=100.0, blend_duration=0.3))
+def _hold_the_arm_out(streamer: Streamer, ticks: int = 100) -> None:
+    """Stream StandInit with LShoulderRoll at 1.2 rad for ``ticks`` ticks."""
     pose = STAND.copy()
     pose[NAO_V6.index("LShoulderRoll")] = 1.2
-    for k in range(100):
+    for _ in range(ticks):
         streamer.set_target(pose)
-        streamer.run(max_ticks=k + 1)
+        streamer.run(max_ticks=streamer.stats.ticks + 1)
+
+
+def test_stop_blends_to_the_safe_posture_then_ends():
+    streamer, sink, clock = _make(StreamerConfig(rate_hz=100.0, blend_duration=0.3))
+    _hold_the_arm_out(streamer)
     streamer.stop()
     streamer.run()  # returns once the safe posture is reached
     np.testing.assert_allclose(sink.commands()[-1], SAFE, atol=1e-3)
@@ -418,11 +423,7 @@ def test_an_estop_during_the_stop_blend_holds_the_robot_then_ends_at_the_safe_po
     clock = FakeClock(50.0)
     sink = RecordingSink(clock)
     streamer = Streamer(sink, config, estop=estop, clock=clock, sleep=clock.sleep)
-    pose = STAND.copy()
-    pose[NAO_V6.index("LShoulderRoll")] = 1.2
-    for k in range(100):
-        streamer.set_target(pose)
-        streamer.run(max_ticks=k + 1)
+    _hold_the_arm_out(streamer)
     streamer.stop()
     streamer.run(max_ticks=110)  # ten ticks into the blend to the safe posture
     assert streamer.mode == "stopping"

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from test_train_lm import Kink
 
 from interaction.exceptions import InteractionError
 from interaction.nets import SequenceObjective, build_net
@@ -33,22 +34,6 @@ class Curved:
     def errors_and_jacobian(self, w):
         jacobian = np.array([[2 * w[0], 1.0], [1.0, -2 * w[1]], [0.5 * w[1], 0.5 * w[0]]])
         return self.errors(w), jacobian
-
-    def validation_errors(self, w):
-        return None
-
-
-class Kink:
-    """``e = 1 + |w|`` with a one-sided Jacobian at 0: every step makes things worse."""
-
-    n_weights = 1
-    n_errors = 1
-
-    def errors(self, w):
-        return 1.0 + np.abs(w)
-
-    def errors_and_jacobian(self, w):
-        return self.errors(w), np.ones((1, 1))
 
     def validation_errors(self, w):
         return None

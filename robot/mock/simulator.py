@@ -61,7 +61,6 @@ with a message ``"ALMotion::setAngles\\n\\t<what>"``; unknown services or method
 
 from __future__ import annotations
 
-import bisect
 import math
 import threading
 import time
@@ -71,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from robot.exceptions import ArgumentError, NoSuchMethodError, RemoteError, UnknownJointError
-from robot.joints import NAO_V6, CoupledLimit, JointTable
+from robot.joints import NAO_V6, JointTable
 from robot.mock.command_log import CommandLog
 from robot.mock.faults import DropConnectionsFault, FaultState, apply_fault
 from robot.mock.services import (
@@ -123,29 +122,6 @@ def naoqi_error(method: str, detail: str) -> RemoteError:
 _NUMBER_TYPES = {float, int}
 
 
-class _ScalarBounds:
-    """``CoupledLimit.bounds`` for one float, without numpy's per-call cost (same rule:
-    linear between breakpoints, end values held outside)."""
-
-    def __init__(self, limit: CoupledLimit) -> None:
-        self.x = [float(v) for v in limit.breakpoints]
-        self.lo = [float(v) for v in limit.dependent_min]
-        self.hi = [float(v) for v in limit.dependent_max]
-
-    def __call__(self, x: float) -> tuple[float, float]:
-        xs = self.x
-        if x <= xs[0]:
-            return self.lo[0], self.hi[0]
-        if x >= xs[-1]:
-            return self.lo[-1], self.hi[-1]
-        k = bisect.bisect_right(xs, x) - 1
-        w = (x - xs[k]) / (xs[k + 1] - xs[k])
-        return (
-            self.lo[k] + w * (self.lo[k + 1] - self.lo[k]),
-            self.hi[k] + w * (self.hi[k + 1] - self.hi[k]),
-        )
-
-
 def _is_number(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
@@ -192,7 +168,7 @@ class SimulatedNao:
         self._upper = np.asarray(table.upper, dtype=float)
         self._names: tuple[str, ...] = table.names
         self._coupled = [
-            (table.index(c.independent), table.index(c.dependent), _ScalarBounds(c))
+            (table.index(c.independent), table.index(c.dependent), c)
             for c in table.coupled
         ]
         start = np.array(table.posture(initial_posture), dtype=float)
@@ -358,8 +334,8 @@ class SimulatedNao:
         ``now``, the time the joints were found outside [s].
         """
         sensed = self._sensed
-        for k, (ind, dep, bounds) in enumerate(self._coupled):
-            lo, hi = bounds(float(sensed[ind]))
+        for k, (ind, dep, limit) in enumerate(self._coupled):
+            lo, hi = limit.bounds_at(float(sensed[ind]))
             lo, hi = max(lo, self._lower[dep]), min(hi, self._upper[dep])
             d = float(sensed[dep])
             outside = d < lo - COUPLED_MOTION_SLACK or d > hi + COUPLED_MOTION_SLACK
@@ -554,13 +530,13 @@ class SimulatedNao:
                 )
             targets = np.clip(targets, lo, hi)
         position = {i: k for k, i in enumerate(out_idx)}
-        for ind, dep, table in self._coupled if coupled else ():
+        for ind, dep, limit in self._coupled if coupled else ():
             k_ind, k_dep = position.get(ind), position.get(dep)
             if k_ind is None and k_dep is None:
                 continue
             ind_value = self._target[ind] if k_ind is None else targets[k_ind]
             dep_value = self._target[dep] if k_dep is None else targets[k_dep]
-            lo_c, hi_c = table(float(ind_value))
+            lo_c, hi_c = limit.bounds_at(float(ind_value))
             if not lo_c - 1e-12 <= dep_value <= hi_c + 1e-12:
                 self._violation(
                     "coupled_position",
@@ -768,7 +744,7 @@ class SimulatedNao:
         that grid and clamped into the table, as the robot's own limits would hold it.
         """
         names = self._names
-        for ind, dep, bounds in self._coupled:
+        for ind, dep, limit in self._coupled:
             if ind not in plans and dep not in plans:
                 continue
             xt, xa = plans.get(ind, (np.array([arrival]), np.array([start[ind]])))
@@ -776,12 +752,12 @@ class SimulatedNao:
             grid = set(xt.tolist()) | set(dt_.tolist())
             for k in range(1, len(xt)):
                 x0, x1 = xa[k - 1], xa[k]
-                for b in bounds.x:
+                for b in limit.breakpoints:
                     if min(x0, x1) < b < max(x0, x1):
                         grid.add(xt[k - 1] + (b - x0) / (x1 - x0) * (xt[k] - xt[k - 1]))
             t = np.array(sorted(grid))
             x, d = np.interp(t, xt, xa), np.interp(t, dt_, da)
-            lo_hi = np.array([bounds(float(v)) for v in x])
+            lo_hi = np.array([limit.bounds_at(float(v)) for v in x])
             lo = np.maximum(lo_hi[:, 0], self._lower[dep])
             hi = np.minimum(lo_hi[:, 1], self._upper[dep])
             excess = np.maximum(lo - d, d - hi)
