@@ -168,8 +168,7 @@ class SimulatedNao:
         self._upper = np.asarray(table.upper, dtype=float)
         self._names: tuple[str, ...] = table.names
         self._coupled = [
-            (table.index(c.independent), table.index(c.dependent), c)
-            for c in table.coupled
+            (table.index(c.independent), table.index(c.dependent), c) for c in table.coupled
         ]
         start = np.array(table.posture(initial_posture), dtype=float)
         self._sensed = start.copy()  # simulated joint angles [rad]
