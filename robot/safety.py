@@ -265,6 +265,7 @@ def apply_limits(
     measured: np.ndarray | None = None,
     config: SafetyConfig = SafetyConfig(),  # noqa: B008 (frozen, so a shared default is safe)
     table: JointTable = NAO_V6,
+    before_last: np.ndarray | None = None,
 ) -> SafetyResult:
     """Turn any request into a command that is safe to send one step after ``last_command``.
 
@@ -277,6 +278,8 @@ def apply_limits(
         measured: measured angles [rad], NaN where unknown; ``None``: no measurement.
         config: margins and scales.
         table: the joint table.
+        before_last: the command sent before ``last_command`` [rad], or None: step 6
+            keeps the coupled pairs' motion from it in range too (a late message).
 
     Returns:
         The safe command and every clamp.
@@ -382,6 +385,11 @@ def apply_limits(
 
     # 6. coupled motion: the joints of a pair reach the new command each at its own speed
     before = x.copy()
+    earlier = None
+    if before_last is not None:
+        earlier = _as_vector(before_last, "before_last", n)
+        if not np.all(np.isfinite(earlier)):
+            raise SafetyInputError("before_last must be finite")
     for coupled in table.coupled:
         i, d = table.index(coupled.independent), table.index(coupled.dependent)
         x[i], x[d] = _pair_box(limits, coupled).keep_motion_inside(
@@ -389,6 +397,7 @@ def apply_limits(
             (float(x[i]), float(x[d])),
             ((float(soft_lo[i]), float(soft_hi[i])), (float(hard_lo[i]), float(hard_hi[i]))),
             ((float(soft_lo[d]), float(soft_hi[d])), (float(hard_lo[d]), float(hard_hi[d]))),
+            None if earlier is None else (float(earlier[i]), float(earlier[d])),
         )
     _report(clamps, names, before, x, ClampReason.COUPLED_MOTION)
 
@@ -431,9 +440,9 @@ class _PairBox:
         allowance = min(self.margin / 2, (hi - lo) / 8)
         return max(lo + allowance, self.stop_lo), min(hi - allowance, self.stop_hi)
 
-    def fits(self, x0: float, x1: float, d0: float, d1: float) -> bool:
-        """Whether the box ``[x0, x1] x [d0, d1]`` (either order) lies in the room."""
-        a, b = (x0, x1) if x0 <= x1 else (x1, x0)
+    def fits(self, xs: tuple[float, ...], ds: tuple[float, ...]) -> bool:
+        """Whether the box spanned by the points ``(xs[k], ds[k])`` lies in the room."""
+        a, b = min(xs), max(xs)
         lower, upper = self._room_at(a)
         lo_b, hi_b = self._room_at(b)
         lower, upper = max(lower, lo_b), min(upper, hi_b)
@@ -441,8 +450,7 @@ class _PairBox:
         for k in range(bisect.bisect_right(xs, a), bisect.bisect_left(xs, b)):
             lo_k, hi_k = self._room_at(xs[k])
             lower, upper = max(lower, lo_k), min(upper, hi_k)
-        low, high = (d0, d1) if d0 <= d1 else (d1, d0)
-        return lower - _BOX_TOLERANCE <= low and high <= upper + _BOX_TOLERANCE
+        return lower - _BOX_TOLERANCE <= min(ds) and max(ds) <= upper + _BOX_TOLERANCE
 
     def _dependent_at(self, x: float, wanted: float, windows) -> float:
         """``wanted`` in the narrowed range at ``x`` and in the first velocity window that
@@ -454,20 +462,27 @@ class _PairBox:
         w_lo, w_hi = windows[-1]
         return min(max(min(max(wanted, c_lo), c_hi), w_lo), w_hi)
 
-    def keep_motion_inside(self, last, new, ind_windows, dep_windows) -> tuple[float, float]:
+    def keep_motion_inside(
+        self, last, new, ind_windows, dep_windows, before=None
+    ) -> tuple[float, float]:
         """``new`` (independent, dependent) [rad], with the independent's step shortened
-        until the box spanned by ``last`` and the answer lies in the room.
+        until the box spanned by ``last``, ``before`` and the answer lies in the room.
 
         Each joint moves to its new target monotonically at its own speed (the simulated
-        NAO does, NAOqi's per-joint interpolation does), so the pair stays inside that box
-        whatever the order; a check of the straight line would miss a dependent that
-        arrives first. The shortened independent stays in its window around the measured
+        NAO does, NAOqi's per-joint interpolation does), so the pair stays inside the box
+        of ``last`` and ``new`` whatever the order; a check of the straight line would
+        miss a dependent that arrives first. ``before`` (the command before ``last``)
+        widens the box to where the joints may still be when ``new`` arrives right after
+        a late ``last``. The shortened independent stays in its window around the measured
         angle where a fitting box allows it (else the hard window, as step 5); the
         dependent is then clamped as :meth:`_dependent_at` says. A last command outside
         the room (a start posture) is left to step 5.
         """
         (x0, d0), (x1, d1) = last, new
-        if self.fits(x0, x1, d0, d1) or not self.fits(x0, x0, d0, d0):
+        if before is not None and not self.fits((before[0], x0), (before[1], d0)):
+            before = None  # coming in from outside: the box of the last step alone
+        xb, db = before if before is not None else last
+        if self.fits((xb, x0, x1), (db, d0, d1)) or not self.fits((xb, x0), (db, d0)):
             return new
         soft_lo, soft_hi = ind_windows[0]
         nearest = min(max(x0, soft_lo), soft_hi)  # the soft window's point nearest x0
@@ -475,16 +490,17 @@ class _PairBox:
         floor = min(max(floor, 0.0), 1.0)
         start = x0 + floor * (x1 - x0)
         candidate = (start, self._dependent_at(start, d1, dep_windows))
-        if floor > 0 and not self.fits(x0, candidate[0], d0, candidate[1]):
+        if floor > 0 and not self.fits((xb, x0, candidate[0]), (db, d0, candidate[1])):
             floor = 0.0  # no fitting box in the soft window: the hard one, as step 5
             candidate = (x0, self._dependent_at(x0, d1, dep_windows))
-        best = candidate if self.fits(x0, candidate[0], d0, candidate[1]) else (x0, d0)
+        fitting = self.fits((xb, x0, candidate[0]), (db, d0, candidate[1]))
+        best = candidate if fitting else (x0, d0)
         low, high = floor, 1.0
         for _ in range(_BISECTIONS):
             share = (low + high) / 2
             x = x0 + share * (x1 - x0)
             d = self._dependent_at(x, d1, dep_windows)
-            if self.fits(x0, x, d0, d):
+            if self.fits((xb, x0, x), (db, d0, d)):
                 low, best = share, (x, d)
             else:
                 high = share
@@ -575,6 +591,8 @@ class SafetyFilter:
         self.table = table
         self.period = float(period)
         self.last_command = safe_start(initial_measured, config, table)
+        self._before_last: np.ndarray | None = None  # the command sent before the last
+        self._undo: tuple[np.ndarray, np.ndarray | None] | None = None
         self.clamp_counts = np.zeros((len(table.names), len(REASONS)), dtype=np.int64)
         self.calls = 0
         self._reason_column = {r: k for k, r in enumerate(REASONS)}
@@ -584,13 +602,29 @@ class SafetyFilter:
     ) -> SafetyResult:
         """Filter one request, sent ``elapsed`` s after the previous command."""
         result = apply_limits(
-            request, self.last_command, elapsed, self.period, measured, self.config, self.table
+            request,
+            self.last_command,
+            elapsed,
+            self.period,
+            measured,
+            self.config,
+            self.table,
+            self._before_last,
         )
+        self._undo = (self.last_command, self._before_last)
+        self._before_last = self.last_command
         self.last_command = result.command
         self.calls += 1
         for clamp in result.clamps:
             self.clamp_counts[self.table.index(clamp.joint), self._reason_column[clamp.reason]] += 1
         return result
+
+    def unsend(self) -> None:
+        """Forget the last command returned: it was not sent (the next one is clamped
+        against the commands before it). Only the newest one can be taken back."""
+        if self._undo is not None:
+            self.last_command, self._before_last = self._undo
+            self._undo = None
 
     def counts_by_joint(self) -> dict[str, dict[str, int]]:
         """Clamp counts as ``{joint: {reason: count}}``, only the non-zero ones."""

@@ -215,7 +215,7 @@ class _Prepared:
     now: float
     woke: float
     skipped: int
-    previous: np.ndarray  # the filter's last command before this one (restored if unsent)
+    previous: np.ndarray  # the filter's last command before this one
 
 
 @dataclass
@@ -682,7 +682,7 @@ class Streamer:
         self.stats.send_errors += 1
         self._consecutive_send_errors += 1
         self._event(prepared.now, "send_error", f"{type(exc).__name__}: {exc}")
-        self.filter.last_command = prepared.previous
+        self.filter.unsend()
         if self._consecutive_send_errors >= MAX_CONSECUTIVE_SEND_ERRORS:
             raise StreamerError(
                 f"{self._consecutive_send_errors} sends in a row failed, the last with"

@@ -217,3 +217,26 @@ def test_a_coupled_pair_moving_in_any_order_stays_in_its_table(case):
             (last[i], last[d]),
             (command[i], command[d]),
         )
+
+
+def _box3_in_table(coupled, points) -> bool:
+    xs = [p[0] for p in points]
+    ds = [p[1] for p in points]
+    return _box_in_table(coupled, min(xs), max(xs), min(ds), max(ds))
+
+
+@CASES
+@given(STRUCTURE.map(_edge_case), STRUCTURE.map(_edge_case))
+def test_with_the_command_before_last_the_box_covers_a_late_message_too(first, second):
+    # The joints may still be on their way from the command before last when the new one
+    # arrives (the last came late): the box over all three must stay in the table.
+    request, before, elapsed, _ = first
+    last = np.array(apply_limits(request, before, PERIOD, PERIOD).command)
+    request2 = second[0]
+    command = apply_limits(request2, last, elapsed, PERIOD, None, CONFIG, NAO_V6, before).command
+    for coupled in NAO_V6.coupled:
+        i, d = NAO_V6.index(coupled.independent), NAO_V6.index(coupled.dependent)
+        earlier = [(before[i], before[d]), (last[i], last[d])]
+        if not _box3_in_table(coupled, earlier):
+            continue  # the chain came in from outside: nothing to keep
+        assert _box3_in_table(coupled, [*earlier, (command[i], command[d])]), coupled.independent
