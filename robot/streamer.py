@@ -215,7 +215,6 @@ class _Prepared:
     now: float
     woke: float
     skipped: int
-    previous: np.ndarray  # the filter's last command before this one
 
 
 @dataclass
@@ -671,7 +670,7 @@ class Streamer:
         result = self.filter(request, elapsed, measured)
         if self._smoother is not None and mode == "run":
             self._smoother.resync(request, result.command, previous, elapsed)
-        return _Prepared(mode, request, result, now, woke, skipped, previous)
+        return _Prepared(mode, request, result, now, woke, skipped)
 
     def _send_failed(self, prepared: _Prepared, exc: Exception) -> bool:
         """A send that raised went out not at all: a partial message kills the connection
