@@ -411,7 +411,7 @@ class _RecordingBackend:
         def call(args, timeout):
             self.calls.append(method)
             if method == "getAngles":
-                return [0.0] * N
+                return [0.0] * len(args[0])
             if method == "robotIsWakeUp":
                 return True
             if method == "getPosture":
@@ -543,3 +543,60 @@ def test_a_direct_client_reaches_in_range_targets_from_on_or_near_an_edge(
         assert _box_in_table(coupled, last, now), (last, now)
         last = now
     assert last == pytest.approx(goal, abs=1e-6)
+
+
+def _hull_in_table(coupled, points) -> bool:
+    xs, ds = [p[0] for p in points], [p[1] for p in points]
+    return _box_in_table(coupled, (min(xs), min(ds)), (max(xs), max(ds)))
+
+
+def _ankle_after_a_burst():
+    """A net whose last command is (LAnklePitch -0.72, LAnkleRoll -0.33) rad."""
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index["LAnklePitch"]], base[TABLE.index["LAnkleRoll"]] = -0.70, -0.36
+    net.set_base(base, 0.0)
+    net.check_targets(["LAnklePitch", "LAnkleRoll"], [-0.72, -0.33], 0.0)
+    return net
+
+
+def test_a_step_is_boxed_from_where_the_joints_are_measured_as_well_as_the_last_command():
+    # After a burst of late messages the ankle is still at (-0.70, -0.36), well behind
+    # the last command (-0.72, -0.33). From there the step to (-0.74, -0.32) passes the
+    # roll's sloped lower edge (-0.3357 rad at pitch -0.74): from the last command alone
+    # it would not. The step is shortened so that the whole box stays in the table.
+    coupled = next(c for c in NAO_V6.coupled if c.independent == "LAnklePitch")
+    names = ["LAnklePitch", "LAnkleRoll"]
+    measured = {"LAnklePitch": -0.70, "LAnkleRoll": -0.36}
+    blind = _ankle_after_a_burst()
+    assert blind.check_targets(names, [-0.74, -0.32], 0.012)[1] == [-0.74, -0.32]
+    net = _ankle_after_a_burst()
+    out_joints, out = net.check_targets(names, [-0.74, -0.32], 0.012, measured=measured)
+    sent = dict(zip(out_joints, out, strict=True))
+    assert -0.74 < sent["LAnklePitch"] < -0.72  # shortened, not held
+    assert _hull_in_table(
+        coupled, [(-0.70, -0.36), (-0.72, -0.33), (sent["LAnklePitch"], sent["LAnkleRoll"])]
+    )
+    assert net.clamps["LAnkleRoll"] == {"coupled": 1}
+
+
+def test_a_measured_pair_a_hair_outside_its_table_is_taken_at_the_edge():
+    # Sensor noise puts the measured roll 3 mrad below its limit, with the ankle behind
+    # the last command (-0.62, -0.36). Taken as it is, that point would make every box
+    # leave the table and be dropped; at the edge it still says where the joints are,
+    # and the step into the sloped part of the table (pitch -0.72) is shortened.
+    coupled = next(c for c in NAO_V6.coupled if c.independent == "LAnklePitch")
+    names = ["LAnklePitch", "LAnkleRoll"]
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index["LAnklePitch"]], base[TABLE.index["LAnkleRoll"]] = -0.60, -0.39
+    net.set_base(base, 0.0)
+    net.check_targets(names, [-0.62, -0.36], 0.0)
+    measured = {"LAnklePitch": -0.60, "LAnkleRoll": -0.401}
+    out_joints, out = net.check_targets(names, [-0.72, -0.36], 0.012, measured=measured)
+    sent = dict(zip(out_joints, out, strict=True))
+    assert -0.72 < sent["LAnklePitch"] < -0.62
+    edge = max(coupled.bounds_at(-0.60)[0], NAO_V6.joint("LAnkleRoll").lower)
+    assert _hull_in_table(
+        coupled, [(-0.60, edge), (-0.62, -0.36), (sent["LAnklePitch"], sent["LAnkleRoll"])]
+    )

@@ -472,6 +472,32 @@ def test_a_step_whose_motion_box_leaves_the_head_table_is_shortened(sim, start_s
     assert violations(sim) == []
 
 
+def test_a_coupled_command_whose_measured_angles_cannot_be_read_is_refused(sim, start_shim):
+    # The motion box starts where the joints are measured: without the reading the shim
+    # cannot check the step, so nothing is forwarded, the client is told why, and the
+    # next command, with the sensors back, goes through.
+    shim = start_shim()
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.setAngles(["HeadYaw", "HeadPitch"], [0.1, -0.2], 0.2)
+        before = len(forwarded(sim, "ALMotion.setAngles"))
+        sim.call("MockRobot.injectFault", ["refuse_calls", {"methods": ["ALMotion.getAngles"]}])
+        with pytest.raises(RemoteError) as info:
+            motion.setAngles(["HeadYaw", "HeadPitch"], [0.15, -0.2], 0.2)
+        assert "without their measured angles" in info.value.message
+        assert "ALMotion.getAngles" in info.value.message
+        assert len(forwarded(sim, "ALMotion.setAngles")) == before
+        motion.setAngles(["LShoulderPitch"], [1.0], 0.2)  # no coupled joint: no reading
+        assert len(forwarded(sim, "ALMotion.setAngles")) == before + 1
+        sim.call("MockRobot.clearFaults", [])
+        motion.setAngles(["HeadYaw", "HeadPitch"], [0.15, -0.2], 0.2)
+        assert forwarded(sim, "ALMotion.setAngles")[-1][:2] == [
+            ["HeadYaw", "HeadPitch"],
+            [0.15, -0.2],
+        ]
+
+
 def test_a_step_whose_path_crosses_the_narrow_head_band_stops_before_it(sim, start_shim):
     # From (0, 0.5) straight to (2.0, 0.33): both ends are in range, the line is not
     # (at yaw 1.53 the pitch may reach only 0.2), so the step is cut where it would leave.

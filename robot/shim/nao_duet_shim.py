@@ -529,7 +529,7 @@ class SafetyNet(object):
             LOG.info("clamped %s (%s): %s", joint, reason, detail)
 
     # --- targets ----------------------------------------------------------------------
-    def check_targets(self, joints, values, now, check_velocity=True, fraction=None):
+    def check_targets(self, joints, values, now, check_velocity=True, fraction=None, measured=None):
         """Safe versions of one command's targets; commits them as the last command.
 
         Args:
@@ -539,6 +539,9 @@ class SafetyNet(object):
             check_velocity: False where NAOqi itself moves at ``fraction`` of max speed
                 (``angleInterpolationWithSpeed``).
             fraction: that speed fraction, for the time the targets will be reached.
+            measured: ``{joint: angle [rad]}`` measured just now for the coupled pairs
+                (:meth:`Gateway.measured_pairs`), or None: where the joints may really
+                be, for the pairs' motion boxes.
 
         Returns:
             ``(joints, values)`` to forward; a coupled joint whose range the command
@@ -614,7 +617,7 @@ class SafetyNet(object):
                 # move along it (its box would poke out at once).
                 room = min(COUPLED_CLAMP_MARGIN, (hi - lo) / 4.0)
                 new[c.dependent] = _clip(d, lo + room, hi - room)
-        self._keep_coupled_paths(new, changes)
+        self._keep_coupled_paths(new, changes, measured or {})
         self._settle(changes)
         self.commands += 1
         for j in out_joints:
@@ -640,15 +643,18 @@ class SafetyNet(object):
                 self._slack[i] = hip_slack
         return out_joints, [new[j] for j in out_joints]
 
-    def _keep_coupled_paths(self, new, changes):
-        """Shorten a step whose motion from the last command may leave a coupled range.
+    def _keep_coupled_paths(self, new, changes, measured):
+        """Shorten a step whose motion from where the joints are may leave a coupled range.
 
         Both ends are in range by now, but NAOqi moves each joint to its new target at
         its own speed, in any order, so the pair passes anywhere in the box spanned by
-        the last and the new values: the pitch of a head turning along the table's
+        where it is and the new values: the pitch of a head turning along the table's
         sloped lower edge arrives first, where the yaw does not allow it yet; a long step
         (yaw 0 -> 2.0 rad with the pitch resting at 0.3) crosses the narrow band at
-        1.53 rad, where the pitch may reach only 0.2. The independent's step is then
+        1.53 rad, where the pitch may reach only 0.2. Where the pair is: the last
+        command, or anywhere between it and the ``measured`` angles (brought into the
+        range), since after a burst of late messages the joints are still far behind
+        it and the sensors lag a little behind them. The independent's step is then
         shortened (bisection) to the longest part whose box stays in range, with the
         dependent moved into range at the shortened value; at worst the independent
         holds and the dependent still makes its own move, so the next step can go on.
@@ -666,7 +672,21 @@ class SafetyNet(object):
             lo_d, hi_d = table.lower[i], table.upper[i]
             if _box_violation(c, lo_d, hi_d, x0, d0, x0, d0) is not None:
                 continue  # starting outside (a measured base): the way back is the target
-            hit = _box_violation(c, lo_d, hi_d, x0, d0, x1, d1)
+            start = [(x0, d0)]
+            if c.independent in measured and c.dependent in measured:
+                xm = _clip(measured[c.independent], table.lower[xi], table.upper[xi])
+                lo, hi = c.bounds(xm)
+                dm = _clip(measured[c.dependent], max(lo, lo_d), min(hi, hi_d))
+                # A pair sliding along a sloped edge toward the last command spans a
+                # box that pokes out: it is already on its way, and the last command
+                # alone is the better guess of where it goes.
+                if _hull_violation(c, lo_d, hi_d, [(x0, d0), (xm, dm)]) is None:
+                    start.append((xm, dm))
+
+            def leaves(x, d, c=c, lo_d=lo_d, hi_d=hi_d, start=start):
+                return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
+
+            hit = leaves(x1, d1)
             if hit is None:
                 continue
             movable = c.dependent in new  # an uncommanded dependent stays where it is
@@ -674,24 +694,32 @@ class SafetyNet(object):
             # Holding the independent, the dependent heads for a value valid along the
             # whole step asked for (so that the next command can take it), else at x0.
             whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x1) if movable else d0
-            if _box_violation(c, lo_d, hi_d, x0, d0, x0, whole) is not None:
+            if leaves(x0, whole) is not None:
                 whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x0) if movable else d0
             best = (x0, whole)
-            if _box_violation(c, lo_d, hi_d, x0, d0, x0, whole) is not None:
+            if leaves(x0, whole) is not None:
                 best = (x0, d0)
             for _ in range(BOX_BISECTIONS):
                 mid = (good + bad) / 2
                 xe = x0 + mid * (x1 - x0)
                 de = _dependent_in_range(c, lo_d, hi_d, d1, x0, xe) if movable else d0
-                if _box_violation(c, lo_d, hi_d, x0, d0, xe, de) is None:
+                if leaves(xe, de) is None:
                     good, best = mid, (xe, de)
                 else:
                     bad = mid
+            since = ""
+            if len(start) > 1:
+                since = " (measured at %s %.6g, %s %.6g)" % (
+                    c.independent,
+                    start[1][0],
+                    c.dependent,
+                    start[1][1],
+                )
             self._note(
                 changes,
                 c.dependent,
                 "coupled",
-                "the motion from (%s %.6g, %s %.6g) to (%.6g, %.6g) rad may leave the"
+                "the motion from (%s %.6g, %s %.6g)%s to (%.6g, %.6g) rad may leave the"
                 " coupled range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the"
                 " %s step kept"
                 % (
@@ -699,6 +727,7 @@ class SafetyNet(object):
                     x0,
                     c.dependent,
                     d0,
+                    since,
                     x1,
                     d1,
                     c.independent,
@@ -966,6 +995,13 @@ def _box_violation(table, dep_lower, dep_upper, x0, d0, x1, d1, slack=1e-9):
         if high > hi + slack:
             return x, high, lo, hi
     return None
+
+
+def _hull_violation(table, dep_lower, dep_upper, points, slack=1e-9):
+    """:func:`_box_violation` of the smallest box holding every ``(x, d)`` of ``points``."""
+    xs = [p[0] for p in points]
+    ds = [p[1] for p in points]
+    return _box_violation(table, dep_lower, dep_upper, min(xs), min(ds), max(xs), max(ds), slack)
 
 
 # -------------------------------------------------------------------- NAOqi backends
@@ -1393,6 +1429,48 @@ class Gateway(object):
             out.append(v)
         return out
 
+    def measured_pairs(self, joints):
+        """Measured angles [rad] of both joints of every coupled pair ``joints`` touch.
+
+        NAOqi moves the joints to a new target from wherever they are, and after a
+        burst of late messages that can be far from the last command: the pair's
+        motion box must start there (see :meth:`SafetyNet._keep_coupled_paths`).
+
+        Returns:
+            ``{joint: angle}``, empty when no coupled joint is commanded.
+        """
+        touched = set(joints)
+        names = []
+        for c in self.table.coupled:
+            if c.independent in touched or c.dependent in touched:
+                names.extend([c.independent, c.dependent])
+        if not names:
+            return {}
+        try:
+            values = self.naoqi("ALMotion", "getAngles", [names, True])
+        except ShimError as exc:
+            raise ShimError(
+                exc.type_name,
+                "nothing was sent: the step of the coupled pairs cannot be checked"
+                " without their measured angles: %s" % exc.message,
+            )
+        if not isinstance(values, (list, tuple)) or len(values) != len(names):
+            raise ShimError(
+                NAOQI_ERROR,
+                "ALMotion.getAngles(%s, True) returned %r, not %d angles"
+                % (", ".join(names), values, len(names)),
+            )
+        out = {}
+        for n, v in zip(names, values):
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                v = float("nan")
+            if not is_finite(v):
+                raise ShimError(NAOQI_ERROR, "NAOqi measured %s = %r" % (n, v))
+            out[n] = v
+        return out
+
     def _ensure_base(self):
         if not self.safety.has_base():
             self.safety.set_base(self.measured_angles(), monotonic())
@@ -1462,9 +1540,12 @@ class Gateway(object):
             self._refuse_if_recovering()
             fraction = self.safety.check_fraction(fraction, "fractionMaxSpeed")
             self._ensure_base()
+            measured = self.measured_pairs(joints)
             now = monotonic()
             saved = self.safety.save()
-            out_joints, out_values = self.safety.check_targets(joints, values, now)
+            out_joints, out_values = self.safety.check_targets(
+                joints, values, now, measured=measured
+            )
             try:
                 self.naoqi("ALMotion", "setAngles", [out_joints, out_values, fraction])
             except ShimError:
@@ -1510,7 +1591,12 @@ class Gateway(object):
             fraction = self.safety.check_fraction(fraction, "maxSpeedFraction")
             self._ensure_base()
             out_joints, out_values = self.safety.check_targets(
-                joints, values, monotonic(), check_velocity=False, fraction=fraction
+                joints,
+                values,
+                monotonic(),
+                check_velocity=False,
+                fraction=fraction,
+                measured=self.measured_pairs(joints),
             )
             client.stream.end()
         try:
