@@ -25,8 +25,7 @@ BURST_EVERY = 12
 """Every this many messages, one is held up on the wire..."""
 HELD = 4
 """...with the next ones, until this many more have come: then they arrive together
-(5 messages in about 1 ms after 60 ms of silence, well under the shim's 100 ms
-watchdog)."""
+(5 messages in about 1 ms after 60 ms of silence)."""
 
 
 class BurstyLink:
@@ -81,7 +80,9 @@ def test_bursts_of_late_messages_never_take_a_coupled_pair_out_of_its_table(edge
     # out of their tables (up to 13 mrad): the box must start where the joints are.
     first, second, pushed = EDGES[edges]
     sim = SimulatedNao(cycle=0.002).start()
-    shim = start_shim_in_thread(SimulatedNaoBackend(sim))
+    # The watchdog at 0.5 s, not 0.1: this machine's hypervisor can pause the streamer
+    # for ~100 ms, and on top of a burst's 60 ms of silence that trips a 0.1 s watchdog.
+    shim = start_shim_in_thread(SimulatedNaoBackend(sim), "--watchdog-min-timeout", "0.5")
     session = Session(timeout=5.0).connect(shim_url(shim))
     try:
         sim.call("ALMotion.wakeUp", [])
