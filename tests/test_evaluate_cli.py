@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from interaction.datasets import load_dataset
-from interaction.model import ModelConfig, fit_interaction_model
+from interaction.model import ModelConfig, fit_interaction_model, load_model
 from interaction.synthetic import sparring_recording
 from launch.cli import main
 
@@ -99,10 +99,24 @@ def test_compare_and_plots(trained, tmp_path, capsys):
     ]
     assert main(args) == 0
     report = json.loads(capsys.readouterr().out)
-    assert set(report["compare"]) == {"rnn k=2"}
-    assert report["model"]["name"] == "fnn k=3"
+    # Each label says what carries the output: the net alone or its blend with ridge.
+    models = {"fnn": fnn, "rnn": rnn}
+    labels = {}
+    for kind, path in models.items():
+        meta = load_model(path).metadata
+        share, window = meta["blend"]["net_share"], meta["blend"]["linear_history"]
+        base = {"fnn": "fnn k=3", "rnn": "rnn k=2"}[kind]
+        labels[kind] = (
+            base if share == 1.0 else f"{base} + ridge k={window} ({100 * share:.0f} % net)"
+        )
+    assert set(report["compare"]) == {labels["rnn"]}
+    assert report["model"]["name"] == labels["fnn"]
+    assert report["model"]["mapping"]["net"] == "fnn"
+    assert report["model"]["mapping"]["history"] == 3
+    assert report["model"]["mapping"]["shortcut"] == "blend"
+    assert 0.0 <= report["model"]["mapping"]["net_share"] <= 1.0
     fig8 = json.loads((out / "fig8_error_over_time.json").read_text())
-    assert set(fig8["mpjpe_mm"]) == {"fnn k=3", "rnn k=2", "mean_pose", "time_mean", "linear"}
+    assert set(fig8["mpjpe_mm"]) == {*labels.values(), "mean_pose", "time_mean", "linear"}
     assert report["left_out_trained_by_compared"] == 0  # the RNN trained on the same four
     fig9 = json.loads((out / "fig9_history_sweep.json").read_text())
     assert [(r["kind"], r["history"]) for r in fig9] == [("fnn", 3), ("rnn", 2)]

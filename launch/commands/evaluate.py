@@ -71,10 +71,40 @@ def _load_model(path: str) -> Any:
 
 
 def _label(model: Any, path: str) -> str:
+    """The net and its window, and the ridge map it is blended with (the default) when
+    the net does not carry the whole output: e.g. ``rnn k=2 + ridge k=10 (15 % net)``."""
     mapping = getattr(model, "mapping", None)
     if mapping is None:
         return pathlib.Path(path).stem
-    return f"{mapping.kind} k={mapping.history}"
+    label = f"{mapping.kind} k={mapping.history}"
+    blend = _blend(model)
+    if blend is not None and blend["net_share"] < 1.0:
+        label += f" + ridge k={blend['linear_history']} ({100 * blend['net_share']:.0f} % net)"
+    return label
+
+
+def _blend(model: Any) -> dict | None:
+    """``{"net_share", "linear_history"}`` of a blended model's mapping, else None."""
+    blend = (getattr(model, "metadata", None) or {}).get("blend")
+    if not isinstance(blend, dict) or "net_share" not in blend:
+        return None
+    try:
+        history = int(blend.get("linear_history") or model.mapping.history)
+        return {"net_share": float(blend["net_share"]), "linear_history": history}
+    except (TypeError, ValueError):  # metadata that says nothing usable: no label
+        return None
+
+
+def _mapping_report(model: Any) -> dict:
+    """What the model's mapping is: the net, its window, and its share of the output."""
+    blend = _blend(model)
+    return {
+        "net": model.mapping.kind,
+        "history": model.mapping.history,
+        "shortcut": model.metadata.get("shortcut"),
+        "net_share": 1.0 if blend is None else blend["net_share"],
+        "linear_history": None if blend is None else blend["linear_history"],
+    }
 
 
 def _linear_factory(model: Any):
@@ -313,6 +343,7 @@ def run(args: argparse.Namespace) -> int:
             report["compare"] = compare
             report["left_out_trained_by_compared"] = left_out
         report["model"]["name"] = _label(model, args.model)
+        report["model"]["mapping"] = _mapping_report(model)
         report["unseen_participants"] = _unseen_participants(train, test)
         if plots_folder is not None:
             try:
