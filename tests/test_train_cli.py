@@ -124,3 +124,53 @@ def test_shortcut_choices_are_the_models():
     train.add_arguments(parser)
     action = next(a for a in parser._actions if a.dest == "shortcut")
     assert tuple(action.choices) == SHORTCUTS
+
+
+def test_features_per_person_and_a_component_count(tmp_path, capsys):
+    code, out = _train(
+        tmp_path,
+        "mixed",
+        *("--model", "fnn", "--epochs", "3", "--actor-features", "angles"),
+        *("--components", "3"),
+    )
+    assert code == 0
+    model = load_model(out)
+    assert (model.actor_features.kind, model.reactor_features.kind) == ("angles", "positions")
+    assert (model.actor_space.dim, model.reactor_space.dim) == (3, 3)
+    assert (model.config.actor_components, model.config.reactor_components) == (3, 3)
+    code, out = _train(tmp_path, "both", "--model", "fnn", "--epochs", "3", "--features", "angles")
+    assert code == 0
+    model = load_model(out)
+    assert (model.actor_features.kind, model.reactor_features.kind) == ("angles", "angles")
+    # Without --components the spaces keep 90 % of the variance.
+    assert model.metadata["variance_retained"]["reactor"] >= 0.9
+
+
+def test_bad_feature_or_component_options_are_clear_errors(tmp_path, capsys):
+    base = ["train", "--synthetic", "--interaction", "punching", "--model", "fnn", "--quiet"]
+    base += ["--out", str(tmp_path / "m")]
+    assert main([*base, "--components", "0"]) == 2
+    assert "components" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own check
+        main([*base, "--reactor-features", "speeds"])
+    assert exit_info.value.code == 2
+    assert "--reactor-features: invalid choice: 'speeds'" in capsys.readouterr().err
+
+
+def test_hold_out_leaves_a_participant_for_evaluate(tmp_path, capsys, shared_data):
+    # The two commands: train, then evaluate on the people training left out.
+    out = tmp_path / "m"
+    args = ["train", "--data", str(shared_data), "--datasets", "sbu", "--interaction"]
+    args += ["punching", "--model", "fnn", "--epochs", "2", "--components", "3", "--quiet"]
+    assert main([*args, "--out", str(out), "--hold-out", "s07"]) == 0
+    model = load_model(out)
+    assert model.metadata["training_recordings"]
+    assert not any("s07" in source for source in model.metadata["training_recordings"])
+    capsys.readouterr()
+    argv = ["evaluate", "--model", str(out), "--data", str(shared_data), "--json"]
+    assert main([*argv, "--interaction", "punching"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["recordings"] == 8
+    assert report["unseen_participants"]["with_an_unseen_participant"] == 8
+    assert main([*args, "--out", str(out), "--hold-out", "s99"]) == 2
+    assert "--hold-out s99: no punching recording has this participant" in capsys.readouterr().err

@@ -41,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sources", nargs="+", metavar="SOURCE", help="train only on these recording ids"
     )
+    parser.add_argument(
+        "--hold-out",
+        nargs="+",
+        metavar="PARTICIPANT",
+        help="leave out every recording with these participants (e.g. s07), for"
+        " `evaluate` on people the model has not seen",
+    )
     parser.add_argument("--trainer", choices=("lm", "br", "adam"), help="override the trainer")
     parser.add_argument("--epochs", type=int, help="maximum epochs (default: the trainer's)")
     parser.add_argument("--time-limit", type=float, help="maximum training time in seconds")
@@ -52,7 +59,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("positions", "angles"),
         help="feature kind of both people (default positions)",
     )
-    parser.add_argument("--variance", type=float, default=0.9, help="PCA variance kept")
+    for person in ("actor", "reactor"):
+        parser.add_argument(
+            f"--{person}-features",
+            choices=("positions", "angles"),
+            help=f"feature kind of the {person} (default: --features)",
+        )
+    parser.add_argument(
+        "--variance", type=float, default=0.9, help="PCA variance kept (default 0.9)"
+    )
+    parser.add_argument(
+        "--components",
+        type=int,
+        help="PCA axes of both posture spaces, instead of a share of the variance",
+    )
     parser.add_argument(
         "--shortcut",
         choices=("blend", "ridge", "none"),  # interaction.model.SHORTCUTS (lazy import)
@@ -88,7 +108,11 @@ def _recordings(args: argparse.Namespace):
             from interaction.synthetic import KINDS, sparring_set
 
             # These pick recordings of a dataset folder; the synthetic set is fixed.
-            ignored = [f"--{n}" for n in ("datasets", "sources") if getattr(args, n)]
+            ignored = [
+                f"--{n.replace('_', '-')}"
+                for n in ("datasets", "sources", "hold_out")
+                if getattr(args, n)
+            ]
             if ignored:
                 raise CliError(
                     f"{' and '.join(ignored)}: only for a --data folder (the --synthetic"
@@ -103,7 +127,25 @@ def _recordings(args: argparse.Namespace):
         raise CliError(str(exc)) from exc
     if not recordings:
         raise CliError(f"{args.data} holds no labelled {interaction} recordings")
+    if args.hold_out:
+        recordings = _without(recordings, args.hold_out, interaction)
     return recordings
+
+
+def _without(recordings, people: list[str], interaction: str):
+    """The recordings without any of ``people`` (``--hold-out``)."""
+    known = {p for r in recordings for p in r.participants or ()}
+    unknown = [p for p in people if p not in known]
+    if unknown:
+        named = ", ".join(sorted(known)) or "none (the recordings name no participants)"
+        raise CliError(
+            f"--hold-out {' '.join(unknown)}: no {interaction} recording has this"
+            f" participant; they have: {named}"
+        )
+    kept = [r for r in recordings if not set(r.participants or ()) & set(people)]
+    if not kept:
+        raise CliError(f"--hold-out {' '.join(people)} leaves no recording to train on")
+    return kept
 
 
 def _output_stem(text: str) -> pathlib.Path:
@@ -149,9 +191,11 @@ def run(args: argparse.Namespace) -> int:
             hidden=args.hidden,
             history=args.history,
             trainer=args.trainer,
-            actor_features=args.features,
-            reactor_features=args.features,
+            actor_features=args.actor_features or args.features,
+            reactor_features=args.reactor_features or args.features,
             variance=args.variance,
+            actor_components=args.components,
+            reactor_components=args.components,
             epochs=args.epochs,
             time_limit=args.time_limit if args.time_limit is not None else float("inf"),
             seed=args.seed,
