@@ -573,6 +573,14 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
     metadata = _require(document, "metadata", dict, where)
     _check_metadata(metadata, where)
     expected_digest = _require(tensors_doc, "sha256", str, f"{where} 'tensors'")
+    named = tensors_doc.get("file", tensor_path.name)
+    if named != tensor_path.name:
+        # The arrays are always the file next to the JSON: a different name means the
+        # JSON was edited or copied without them.
+        raise ModelFileError(
+            f"{where} names its arrays {named!r}, but they are always the file next to it,"
+            f" {tensor_path.name!r}"
+        )
     try:
         raw = tensor_path.read_bytes()
     except FileNotFoundError as exc:
@@ -637,6 +645,12 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
         raise
     except InteractionError as exc:
         raise ModelFileError(f"model {where} is inconsistent: {exc}") from exc
+    hidden = mapping.weights["hidden.weight"].shape[0]
+    if hidden != config.hidden:
+        raise ModelFileError(
+            f"model {where} is inconsistent: its config says {config.hidden} hidden units,"
+            f" its arrays hold {hidden}"
+        )
     model = InteractionModel(
         actor_features, reactor_features, actor_space, reactor_space, mapping, config, metadata
     )

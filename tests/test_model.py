@@ -115,6 +115,19 @@ def test_bad_config_values_and_mismatched_kinds_are_file_errors(model, tmp_path)
     json_path.write_text(json.dumps(doc))
     with pytest.raises(ModelFileError, match="mapping kind"):
         load_model(json_path)
+    doc["config"]["net"] = model.config.net
+    doc["config"]["hidden"] = 7
+    json_path.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match="config says 7 hidden units, its arrays hold 10"):
+        load_model(json_path)
+
+
+def test_arrays_named_other_than_the_file_next_to_the_json_are_refused(model, tmp_path):
+    json_path, _, doc = _saved(model, tmp_path)
+    doc["tensors"]["file"] = "../../../etc/passwd"
+    json_path.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match="names its arrays '../../../etc/passwd'"):
+        load_model(json_path)
 
 
 def test_damaged_array_file_is_caught(model, tmp_path):
