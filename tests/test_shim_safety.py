@@ -600,3 +600,51 @@ def test_a_measured_pair_a_hair_outside_its_table_is_taken_at_the_edge():
     assert _hull_in_table(
         coupled, [(-0.60, edge), (-0.62, -0.36), (sent["LAnklePitch"], sent["LAnkleRoll"])]
     )
+
+
+def test_a_reading_whose_box_with_the_last_command_leaves_the_table_holds_the_pair():
+    # The joints are measured at (-0.70, -0.3904), still far below the last command
+    # (-0.72, -0.35): the two already span a box that leaves the roll's sloped lower
+    # edge (a noisy reading beside a box the last step left on the edge does the same).
+    # The step to (-0.73, -0.35) is in range from the last command alone, but from the
+    # joints it is not: the last command is repeated until they catch up. (Dropping the
+    # reading let the step through: 98 excursions in 60 fuzzed runs with 0.2 mrad noise.)
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index["LAnklePitch"]], base[TABLE.index["LAnkleRoll"]] = -0.72, -0.35
+    net.set_base(base, 0.0)
+    names = ["LAnklePitch", "LAnkleRoll"]
+    net.check_targets(names, [-0.72, -0.35], 0.0)
+    measured = {"LAnklePitch": -0.70, "LAnkleRoll": -0.3904}
+    _, out = net.check_targets(names, [-0.73, -0.35], 0.012, measured=measured)
+    assert out == [-0.72, -0.35]
+    assert net.clamps["LAnkleRoll"] == {"coupled": 1}
+    # Once the joints are measured near the last command, the step goes through.
+    measured = {"LAnklePitch": -0.7199, "LAnkleRoll": -0.3501}
+    _, out = net.check_targets(names, [-0.73, -0.35], 0.024, measured=measured)
+    assert out == [-0.73, -0.35]
+
+
+@pytest.mark.parametrize(
+    "reading, fragment",
+    [([0.1], "returned [0.1], not 2 angles"), ([0.1, float("nan")], "HeadPitch = nan")],
+)
+def test_a_bad_reading_of_a_coupled_pair_refuses_the_command_saying_why(reading, fragment):
+    options = shim.build_parser().parse_args(["--listen", "127.0.0.1:0"])
+    backend = _RecordingBackend()
+    gateway = shim.Gateway(TABLE, backend, shim.SafetyNet(TABLE), options)
+    client = shim.ClientState(1, "test", True, 0.5)
+    gateway.call(client, "ALMotion.setAngles", ["HeadYaw", 0.0, 1.0])  # the base
+    plain = backend.bind
+
+    def bind(service, method):
+        call = plain(service, method)
+        return (lambda args, timeout: reading) if method == "getAngles" else call
+
+    backend.bind = bind
+    gateway._calls.clear()
+    with pytest.raises(shim.ShimError) as info:
+        gateway.call(client, "ALMotion.setAngles", ["HeadYaw", 0.1, 1.0])
+    assert info.value.message.startswith("nothing was sent: the step of the coupled pairs")
+    assert fragment in info.value.message
+    assert len(backend.sent) == 1

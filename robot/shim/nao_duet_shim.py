@@ -654,10 +654,13 @@ class SafetyNet(object):
         1.53 rad, where the pitch may reach only 0.2. Where the pair is: the last
         command, or anywhere between it and the ``measured`` angles (brought into the
         range), since after a burst of late messages the joints are still far behind
-        it and the sensors lag a little behind them. The independent's step is then
-        shortened (bisection) to the longest part whose box stays in range, with the
-        dependent moved into range at the shortened value; at worst the independent
-        holds and the dependent still makes its own move, so the next step can go on.
+        it and the sensors lag a little behind them. Where those two alone span a box
+        out of range (a noisy or lagging reading beside a box the last step left on
+        the edge), the last command is repeated until the joints catch up. Otherwise
+        the independent's step is shortened (bisection) to the longest part whose box
+        stays in range, with the dependent moved into range at the shortened value; at
+        worst the independent holds and the dependent still makes its own move, so the
+        next step can go on.
         The streamer's steps keep a margin inside the tables and pass as they are.
         """
         table, index = self.table, self.table.index
@@ -677,11 +680,11 @@ class SafetyNet(object):
                 xm = _clip(measured[c.independent], table.lower[xi], table.upper[xi])
                 lo, hi = c.bounds(xm)
                 dm = _clip(measured[c.dependent], max(lo, lo_d), min(hi, hi_d))
-                # A pair sliding along a sloped edge toward the last command spans a
-                # box that pokes out: it is already on its way, and the last command
-                # alone is the better guess of where it goes.
-                if _hull_violation(c, lo_d, hi_d, [(x0, d0), (xm, dm)]) is None:
-                    start.append((xm, dm))
+                # Kept even when it and the last command alone span a box that leaves
+                # the range (a reading a fraction of a mrad off, a lagging sensor):
+                # dropping it would let a long step through while the joints are still
+                # far behind. The pair then only goes on to the last command.
+                start.append((xm, dm))
 
             def leaves(x, d, c=c, lo_d=lo_d, hi_d=hi_d, start=start):
                 return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
@@ -691,6 +694,10 @@ class SafetyNet(object):
                 continue
             movable = c.dependent in new  # an uncommanded dependent stays where it is
             good, bad = 0.0, 1.0
+            # Measured and last command already span a box out of range: the pair is
+            # on its way to the last command, which is repeated (every box holding
+            # both leaves too).
+            on_its_way = _hull_violation(c, lo_d, hi_d, start) is not None
             # Holding the independent, the dependent heads for a value valid along the
             # whole step asked for (so that the next command can take it), else at x0.
             whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x1) if movable else d0
@@ -699,7 +706,7 @@ class SafetyNet(object):
             best = (x0, whole)
             if leaves(x0, whole) is not None:
                 best = (x0, d0)
-            for _ in range(BOX_BISECTIONS):
+            for _ in range(0 if on_its_way else BOX_BISECTIONS):
                 mid = (good + bad) / 2
                 xe = x0 + mid * (x1 - x0)
                 de = _dependent_in_range(c, lo_d, hi_d, d1, x0, xe) if movable else d0
@@ -1412,22 +1419,8 @@ class Gateway(object):
     def measured_angles(self):
         """All joints' measured angles [rad], table order."""
         names = list(self.table.names)
-        values = self.naoqi("ALMotion", "getAngles", [names, True])
-        if not isinstance(values, (list, tuple)) or len(values) != len(names):
-            raise ShimError(
-                NAOQI_ERROR,
-                "ALMotion.getAngles(Body, True) returned %r, not %d angles" % (values, len(names)),
-            )
-        out = []
-        for n, v in zip(names, values):
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                v = float("nan")
-            if not is_finite(v):
-                raise ShimError(NAOQI_ERROR, "NAOqi measured %s = %r" % (n, v))
-            out.append(v)
-        return out
+        angles = self._read_angles(names, "Body")
+        return [angles[n] for n in names]
 
     def measured_pairs(self, joints):
         """Measured angles [rad] of both joints of every coupled pair ``joints`` touch.
@@ -1447,18 +1440,23 @@ class Gateway(object):
         if not names:
             return {}
         try:
-            values = self.naoqi("ALMotion", "getAngles", [names, True])
+            return self._read_angles(names, ", ".join(names))
         except ShimError as exc:
             raise ShimError(
                 exc.type_name,
                 "nothing was sent: the step of the coupled pairs cannot be checked"
                 " without their measured angles: %s" % exc.message,
             )
+
+    def _read_angles(self, names, label):
+        """``{name: measured angle [rad]}`` from NAOqi, every value a finite number
+        (``label``: how the error names the joints asked for)."""
+        values = self.naoqi("ALMotion", "getAngles", [names, True])
         if not isinstance(values, (list, tuple)) or len(values) != len(names):
             raise ShimError(
                 NAOQI_ERROR,
                 "ALMotion.getAngles(%s, True) returned %r, not %d angles"
-                % (", ".join(names), values, len(names)),
+                % (label, values, len(names)),
             )
         out = {}
         for n, v in zip(names, values):
