@@ -2,8 +2,9 @@
 (Figs. 2, 4, 6) and a skeleton animation of the actor (red) and reactor (blue) (Fig. 5).
 
 Every function writes one file and returns its path. matplotlib's Agg backend is used
-(no display needed) and every figure is closed after saving; GIFs are written with
-matplotlib's :class:`~matplotlib.animation.PillowWriter`.
+(no display needed) and every figure is closed after saving; GIFs are drawn frame by
+frame and written by Pillow, with each frame's delay set so the animation keeps the
+recording's pace.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from interaction.exceptions import InteractionError  # noqa: E402
 from interaction.layouts import HUMAN_BONES, HUMAN_INDEX  # noqa: E402
@@ -238,8 +239,33 @@ def animate_interaction(
         caption.set_text(f"{title}  t = {t / fps:.2f} s".strip())
         return [line for person in lines for line in person]
 
-    animation = FuncAnimation(fig, draw, frames=next(iter(frames)), blit=False)
     out = _output(path)
-    animation.save(out, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    count = next(iter(frames))
+    images = []
+    try:
+        for t in range(count):
+            draw(t)
+            fig.canvas.draw()
+            images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba()).copy()))
+    finally:
+        plt.close(fig)
+    images[0].save(
+        out,
+        save_all=True,
+        append_images=images[1:],
+        duration=gif_delays_ms(count, fps),
+        loop=0,
+    )
     return out
+
+
+def gif_delays_ms(frames: int, fps: float) -> list[int]:
+    """Each frame's delay [ms] for a GIF at ``fps`` [Hz].
+
+    GIF delays are whole centiseconds, so one constant delay cannot give 30 fps (30 ms
+    plays it 11 % fast). Frame ``k`` is shown from ``k / fps`` to ``(k + 1) / fps``,
+    both rounded to 10 ms, so the delays alternate (30, 30, 40 ms at 30 fps) and the
+    whole animation lasts as long as the recording, to 10 ms. None is under 10 ms.
+    """
+    edges = np.round(np.arange(frames + 1) * 100.0 / fps) * 10.0
+    return [max(10, int(d)) for d in np.diff(edges)]

@@ -11,6 +11,7 @@ from interaction.bodyframe import from_body_frame, to_body_frame
 from interaction.plots import (
     PlotError,
     animate_interaction,
+    gif_delays_ms,
     plot_error_over_time,
     plot_history_sweep,
     plot_posture_trajectories,
@@ -68,6 +69,17 @@ def test_skeleton_gif_has_one_frame_per_sample_in_red_and_blue(tmp_path):
     red = (colours[:, 0] > 180) & (colours[:, 1] < 90) & (colours[:, 2] < 90)
     blue = (colours[:, 2] > 150) & (colours[:, 0] < 90)
     assert red.sum() > 50 and blue.sum() > 50
+    # At 30 fps GIF's centisecond delays alternate so the animation keeps real time
+    # (one constant 30 ms delay would play it 11 % fast).
+    out = animate_interaction(actor, reactor, tmp_path / "fast.gif", fps=30.0)
+    with Image.open(out) as gif:
+        delays = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            delays.append(gif.info["duration"])
+    assert sum(delays) == pytest.approx(12 / 30 * 1000, abs=10)
+    assert set(delays) == {30, 40}
+    assert gif_delays_ms(3, 30.0) == [30, 40, 30]
     with pytest.raises(PlotError, match="one frame count"):
         animate_interaction(actor, reactor[:-1], tmp_path / "x.gif", fps=10.0)
     bad = np.array(actor)
