@@ -1,0 +1,94 @@
+"""The benchmarks run and print the figures they promise (tiny runs; timings not judged).
+
+Each script in ``bench/`` is run as a user runs it, in a subprocess, with few calls or
+epochs. The tests check that it exits 0, prints one JSON document with its keys, and
+that the figures are sane: errors in a plausible range, costs positive, and no
+violation recorded by the simulated NAO. How fast anything is stays the benchmarks'
+business: these machines are too noisy for a test to judge it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO, require_resource
+
+
+def _run(script: str, *args: str, timeout: float = 300.0) -> dict:
+    done = subprocess.run(
+        [sys.executable, str(REPO / "bench" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout)
+
+
+def _positive(value: float) -> bool:
+    return math.isfinite(value) and value > 0
+
+
+@pytest.mark.slow
+def test_the_interaction_benchmark_reports_every_model_and_baseline(shared_data):
+    report = _run("interaction.py", "--quick", "--time-limit", "2", "--data", str(shared_data))
+    case = report["cases"]["sbu/punching"]
+    assert case["split"] == "participant s07 held out"
+    models = ("fnn_lm", "rnn_br", "fnn_adam_equal_time", "rnn_adam_equal_time")
+    baselines = ("linear", "mean_pose", "time_mean")
+    for name in (*models, *baselines):
+        assert 100.0 < case["mpjpe_mm"][name] < 250.0, name
+    # The PCA floor is below every prediction: the true posture, projected and back.
+    assert case["mpjpe_mm"]["pca_floor"] < min(case["mpjpe_mm"][n] for n in baselines)
+    assert case["best_baseline_mm"] == min(case["mpjpe_mm"][n] for n in baselines)
+    for name in ("fnn_lm", "rnn_br", "fnn_adam", "rnn_adam"):
+        assert _positive(case["train_seconds"][name]), name
+    for net in ("fnn", "rnn"):
+        cost = case["responder"][net]
+        assert _positive(cost["median_us"]) and cost["p99_us"] >= cost["median_us"]
+        assert cost["frames"] > 100
+    for net in ("fnn_lm", "rnn_br"):
+        boot = case["vs_best_baseline_bootstrap"][net]
+        low, high = boot["ci95_mm"]
+        assert low <= boot["difference_mm"] <= high
+        assert boot["recordings"] == case["test_recordings"]
+
+
+def test_the_safety_chain_benchmark_times_smooth_motion_and_the_table_edges():
+    report = _run("safety.py", "--calls", "200", "--rounds", "1")
+    for workload in ("smooth", "edges"):
+        figures = report[workload]
+        assert figures["calls"] == 200
+        assert _positive(figures["median_us"])
+        assert figures["median_us"] <= figures["p99_us"] <= figures["max_us"]
+
+
+def _require_qi() -> None:
+    require_resource(importlib.util.find_spec("qi") is not None, "needs the qi library (PyPI qi)")
+
+
+@pytest.mark.slow
+def test_the_rpc_benchmark_compares_with_qi_and_the_mock_records_no_violation():
+    _require_qi()
+    report = _run("rpc.py", "--calls", "100", "--rounds", "1")
+    assert report["violations_recorded_by_mock"] == 0
+    for method in ("getAngles", "setAngles"):
+        assert _positive(report[method]["ratio_ours_over_qi"]["p50"])
+
+
+@pytest.mark.slow
+def test_the_shim_benchmark_measures_its_hop_and_changes_no_command():
+    _require_qi()
+    report = _run("shim.py", "--calls", "100", "--block", "50")
+    assert report["shim_clamps"] == {} and report["direct_violations"] == 0
+    for method in ("getAngles", "setAngles"):
+        for path in ("direct", "shim", "qi_direct"):
+            figures = report["results"][method][path]
+            assert figures["calls"] == 100 and _positive(figures["p50_us"])
