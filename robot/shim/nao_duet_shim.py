@@ -661,7 +661,8 @@ class SafetyNet(object):
         stays in range, with the dependent moved into range at the shortened value; at
         worst the independent holds and the dependent still makes its own move, so the
         next step can go on.
-        The streamer's steps keep a margin inside the tables and pass as they are.
+        The streamer's steps keep a margin inside the tables and pass as they are
+        while the readings keep up with the joints.
         """
         table, index = self.table, self.table.index
         for c in table.coupled:
