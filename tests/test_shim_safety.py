@@ -648,3 +648,31 @@ def test_a_bad_reading_of_a_coupled_pair_refuses_the_command_saying_why(reading,
     assert info.value.message.startswith("nothing was sent: the step of the coupled pairs")
     assert fragment in info.value.message
     assert len(backend.sent) == 1
+
+
+def test_the_dependent_never_outruns_its_velocity_to_follow_its_coupled_range():
+    # The ankle at (pitch -0.45, roll 0.70); a client asks for pitch -0.60 in 12 ms,
+    # where the roll may reach only 0.44: following it would take the roll 0.27 rad in
+    # 12 ms, beyond its max velocity. The roll moves as far as it may, and the pitch
+    # only as far as the box of that move stays in range. (It was forwarded whole: a
+    # fuzz of direct clients then had the simulated NAO record 257 velocity
+    # violations in 60 runs, now none.)
+    coupled = next(c for c in NAO_V6.coupled if c.independent == "LAnklePitch")
+    names = ["LAnklePitch", "LAnkleRoll"]
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    base = [0.0] * N
+    base[TABLE.index["LAnklePitch"]], base[TABLE.index["LAnkleRoll"]] = -0.45, 0.70
+    net.set_base(base, 0.0)
+    net.check_targets(names, [-0.45, 0.70], 0.0)
+    last, t = (-0.45, 0.70), 0.0
+    vmax = NAO_V6.joint("LAnkleRoll").max_velocity
+    for _ in range(40):
+        t += 0.012
+        out_joints, out = net.check_targets(names, [-0.60, 0.70], t)
+        now = tuple(dict(zip(out_joints, out, strict=True))[n] for n in names)
+        assert abs(now[1] - last[1]) <= vmax * (0.012 + TOL) + 1e-12
+        assert _box_in_table(coupled, last, now)
+        last = now
+    # It still gets there: the roll comes down first, then the pitch follows.
+    assert last[0] == pytest.approx(-0.60)
+    assert last[1] <= coupled.bounds_at(-0.60)[1]

@@ -425,8 +425,9 @@ class SafetyNet(object):
     the simulated NAO does; NAOqi itself moves toward one target at most at max speed).
 
     Policy ``clamp``: non-finite values hold the last command, positions are clamped to
-    the limits (coupled tables included; position wins over velocity where both cannot
-    hold); a step larger than ``max_velocity * (dt + slack)`` is clamped to
+    the limits (coupled tables included; the independent's step is shortened so that
+    the dependent can follow within its velocity, position winning only for a pair that
+    starts outside its table); a step larger than ``max_velocity * (dt + slack)`` is clamped to
     ``max_velocity * (dt + slack / 2)``; every change is counted per joint and
     reason. ``dt`` runs between the moments two commands are forwarded [s]; ``slack``
     [s] starts at ``tolerance``, loses what each step takes beyond ``dt`` and earns
@@ -617,7 +618,7 @@ class SafetyNet(object):
                 # move along it (its box would poke out at once).
                 room = min(COUPLED_CLAMP_MARGIN, (hi - lo) / 4.0)
                 new[c.dependent] = _clip(d, lo + room, hi - room)
-        self._keep_coupled_paths(new, changes, measured or {})
+        self._keep_coupled_paths(new, changes, measured or {}, now, check_velocity)
         self._settle(changes)
         self.commands += 1
         for j in out_joints:
@@ -643,7 +644,7 @@ class SafetyNet(object):
                 self._slack[i] = hip_slack
         return out_joints, [new[j] for j in out_joints]
 
-    def _keep_coupled_paths(self, new, changes, measured):
+    def _keep_coupled_paths(self, new, changes, measured, now, check_velocity):
         """Shorten a step whose motion from where the joints are may leave a coupled range.
 
         Both ends are in range by now, but NAOqi moves each joint to its new target at
@@ -662,7 +663,11 @@ class SafetyNet(object):
         worst the independent holds and the dependent still makes its own move, so the
         next step can go on.
         The streamer's steps keep a margin inside the tables and pass as they are
-        while the readings keep up with the joints.
+        while the readings keep up with the joints. The dependent never moves further
+        than its velocity allows in this step (``now`` [s], as the velocity clamp): where
+        the independent's new value would leave it out of range beyond that reach (a
+        pitch step that shrinks the roll's range by more than the roll can follow), the
+        independent's step is shortened the same way.
         """
         table, index = self.table, self.table.index
         for c in table.coupled:
@@ -690,10 +695,19 @@ class SafetyNet(object):
             def leaves(x, d, c=c, lo_d=lo_d, hi_d=hi_d, start=start):
                 return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
 
-            hit = leaves(x1, d1)
-            if hit is None:
-                continue
             movable = c.dependent in new  # an uncommanded dependent stays where it is
+            reach = float("inf")  # how far the dependent may move in this step [rad]
+            if check_velocity and movable and self._last_time[i] is not None:
+                dt = max(0.0, now - self._last_time[i])
+                reach = table.max_velocity[i] * (dt + self._slack[i] / 2)
+
+            def within_reach(d, d0=d0, reach=reach):
+                return _clip(d, d0 - reach, d0 + reach)
+
+            hit = leaves(x1, d1)
+            too_far = abs(d1 - d0) > reach + 1e-12
+            if hit is None and not too_far:
+                continue
             good, bad = 0.0, 1.0
             # Measured and last command already span a box out of range: the pair is
             # on its way to the last command, which is repeated (every box holding
@@ -701,16 +715,20 @@ class SafetyNet(object):
             on_its_way = _hull_violation(c, lo_d, hi_d, start) is not None
             # Holding the independent, the dependent heads for a value valid along the
             # whole step asked for (so that the next command can take it), else at x0.
-            whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x1) if movable else d0
-            if leaves(x0, whole) is not None:
-                whole = _dependent_in_range(c, lo_d, hi_d, d1, x0, x0) if movable else d0
+            whole = d0
+            if movable:
+                whole = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, x1))
+                if leaves(x0, whole) is not None:
+                    whole = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, x0))
             best = (x0, whole)
             if leaves(x0, whole) is not None:
                 best = (x0, d0)
             for _ in range(0 if on_its_way else BOX_BISECTIONS):
                 mid = (good + bad) / 2
                 xe = x0 + mid * (x1 - x0)
-                de = _dependent_in_range(c, lo_d, hi_d, d1, x0, xe) if movable else d0
+                de = d0
+                if movable:
+                    de = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, xe))
                 if leaves(xe, de) is None:
                     good, best = mid, (xe, de)
                 else:
@@ -723,31 +741,50 @@ class SafetyNet(object):
                     c.dependent,
                     start[1][1],
                 )
-            self._note(
-                changes,
-                c.dependent,
-                "coupled",
-                "the motion from (%s %.6g, %s %.6g)%s to (%.6g, %.6g) rad may leave the"
-                " coupled range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the"
-                " %s step kept"
-                % (
-                    c.independent,
-                    x0,
+            if hit is None:  # in range all the way, but the dependent cannot keep up
+                self._note(
+                    changes,
                     c.dependent,
-                    d0,
-                    since,
-                    x1,
-                    d1,
-                    c.independent,
-                    hit[0],
+                    "coupled",
+                    "%s would have to move %.6g rad to stay in range at %s %.6g, beyond"
+                    " its %.6g rad of reach in this step (max velocity); %.0f %% of the %s"
+                    " step kept"
+                    % (
+                        c.dependent,
+                        d1 - d0,
+                        c.independent,
+                        x1,
+                        reach,
+                        100 * good,
+                        c.independent,
+                    ),
+                )
+            else:
+                self._note(
+                    changes,
                     c.dependent,
-                    hit[1],
-                    hit[2],
-                    hit[3],
-                    100 * good,
-                    c.independent,
-                ),
-            )
+                    "coupled",
+                    "the motion from (%s %.6g, %s %.6g)%s to (%.6g, %.6g) rad may leave the"
+                    " coupled range at %s %.6g (%s %.6g outside [%.6g, %.6g]); %.0f %% of the"
+                    " %s step kept"
+                    % (
+                        c.independent,
+                        x0,
+                        c.dependent,
+                        d0,
+                        since,
+                        x1,
+                        d1,
+                        c.independent,
+                        hit[0],
+                        c.dependent,
+                        hit[1],
+                        hit[2],
+                        hit[3],
+                        100 * good,
+                        c.independent,
+                    ),
+                )
             if c.independent in new:
                 new[c.independent] = best[0]
             if movable:
