@@ -676,3 +676,16 @@ def test_the_dependent_never_outruns_its_velocity_to_follow_its_coupled_range():
     # It still gets there: the roll comes down first, then the pitch follows.
     assert last[0] == pytest.approx(-0.60)
     assert last[1] <= coupled.bounds_at(-0.60)[1]
+
+
+def test_a_dependent_step_within_the_velocity_tolerance_and_in_range_passes_unchanged():
+    # A late pitch step that spends most of the velocity slack (beyond half of it, within
+    # all of it) with the head well inside its table: nothing to shorten. (The velocity
+    # reach of the coupled check once cut it to half the slack, counted as "coupled".)
+    net = shim.SafetyNet(TABLE, "clamp", TOL)
+    net.set_base([0.0] * N, 0.0)
+    net.check_targets(["HeadYaw", "HeadPitch"], [0.0, 0.0], 0.0)
+    step = NAO_V6.joint("HeadPitch").max_velocity * (0.012 + 0.8 * TOL)
+    _, out = net.check_targets(["HeadYaw", "HeadPitch"], [0.0, step], 0.012)
+    assert out == [0.0, step]
+    assert net.clamps == {}

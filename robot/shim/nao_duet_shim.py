@@ -696,16 +696,20 @@ class SafetyNet(object):
                 return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
 
             movable = c.dependent in new  # an uncommanded dependent stays where it is
-            reach = float("inf")  # how far the dependent may move in this step [rad]
+            # How far the dependent may move in this step [rad]: a step beyond
+            # ``allowed`` is too fast, and one that must be cut is cut to ``reach``, as
+            # the velocity clamp does.
+            allowed = reach = float("inf")
             if check_velocity and movable and self._last_time[i] is not None:
                 dt = max(0.0, now - self._last_time[i])
+                allowed = table.max_velocity[i] * (dt + self._slack[i])
                 reach = table.max_velocity[i] * (dt + self._slack[i] / 2)
 
             def within_reach(d, d0=d0, reach=reach):
                 return _clip(d, d0 - reach, d0 + reach)
 
             hit = leaves(x1, d1)
-            too_far = abs(d1 - d0) > reach + 1e-12
+            too_far = abs(d1 - d0) > allowed + 1e-12
             if hit is None and not too_far:
                 continue
             good, bad = 0.0, 1.0
