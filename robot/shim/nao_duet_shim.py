@@ -530,6 +530,17 @@ class SafetyNet(object):
             LOG.info("clamped %s (%s): %s", joint, reason, detail)
 
     # --- targets ----------------------------------------------------------------------
+    def _velocity_window(self, i, now):
+        """``(allowed, reach)`` [rad] of joint ``i``'s step at ``now`` [s]: a step beyond
+        ``allowed`` (max velocity over dt plus the slack left) is too fast, and is cut
+        to ``reach`` (half the slack, keeping the other half for the jitter between here
+        and the robot); both infinite without a velocity reference."""
+        if self._last_time[i] is None:
+            return float("inf"), float("inf")
+        dt = max(0.0, now - self._last_time[i])
+        vmax, left = self.table.max_velocity[i], self._slack[i]
+        return vmax * (dt + left), vmax * (dt + left / 2)
+
     def check_targets(self, joints, values, now, check_velocity=True, fraction=None, measured=None):
         """Safe versions of one command's targets; commits them as the last command.
 
@@ -571,22 +582,25 @@ class SafetyNet(object):
                 self._note(changes, j, "position", "%.6g rad outside [%.6g, %.6g]" % (v, lo, hi))
                 v = _clip(v, lo, hi)
             if check_velocity and self._last_time[i] is not None:
-                dt = max(0.0, now - self._last_time[i])
-                left = self._slack[i]
-                step = table.max_velocity[i] * (dt + left)
-                if abs(v - last) > step:
+                allowed, reach = self._velocity_window(i, now)
+                if abs(v - last) > allowed:
+                    dt = max(0.0, now - self._last_time[i])
                     self._note(
                         changes,
                         j,
                         "velocity",
                         "step %.6g rad from the last command in %.4f s exceeds %.6g rad"
                         " (max %.6g rad/s, slack left %.4f s of %.3f s)"
-                        % (v - last, dt, step, table.max_velocity[i], left, self.tolerance),
+                        % (
+                            v - last,
+                            dt,
+                            allowed,
+                            table.max_velocity[i],
+                            self._slack[i],
+                            self.tolerance,
+                        ),
                     )
-                    # Clamped with half the slack left, keeping the other half for the
-                    # jitter between here and the robot.
-                    step = table.max_velocity[i] * (dt + left / 2)
-                    v = _clip(v, last - step, last + step)
+                    v = _clip(v, last - reach, last + reach)
             new[j] = v
         if hip_conflict:  # one motor: LHipYawPitch wins, as on NAO
             self._note(
@@ -661,9 +675,9 @@ class SafetyNet(object):
         the independent's step is shortened (bisection) to the longest part whose box
         stays in range, with the dependent moved into range at the shortened value; at
         worst the independent holds and the dependent still makes its own move, so the
-        next step can go on.
-        The streamer's steps keep a margin inside the tables and pass as they are
-        while the readings keep up with the joints. The dependent never moves further
+        next step can go on. The streamer's steps keep a margin inside the tables and
+        pass as they are while the readings keep up with the joints. The dependent
+        never moves further
         than its velocity allows in this step (``now`` [s], as the velocity clamp): where
         the independent's new value would leave it out of range beyond that reach (a
         pitch step that shrinks the roll's range by more than the roll can follow), the
@@ -696,16 +710,19 @@ class SafetyNet(object):
                 return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
 
             movable = c.dependent in new  # an uncommanded dependent stays where it is
-            # How far the dependent may move in this step [rad]: a step beyond
-            # ``allowed`` is too fast, and one that must be cut is cut to ``reach``, as
-            # the velocity clamp does.
+            # How far the dependent may move in this step, as the velocity clamp has it.
             allowed = reach = float("inf")
-            if check_velocity and movable and self._last_time[i] is not None:
-                dt = max(0.0, now - self._last_time[i])
-                allowed = table.max_velocity[i] * (dt + self._slack[i])
-                reach = table.max_velocity[i] * (dt + self._slack[i] / 2)
+            if check_velocity and movable:
+                allowed, reach = self._velocity_window(i, now)
 
-            def within_reach(d, d0=d0, reach=reach):
+            def follow(
+                xe, c=c, d0=d0, d1=d1, x0=x0, lo_d=lo_d, hi_d=hi_d, reach=reach, movable=movable
+            ):
+                """The dependent at the independent's ``xe``: toward ``d1``, valid from
+                ``x0`` to ``xe``, within its reach (``d0`` if it is not commanded)."""
+                if not movable:
+                    return d0
+                d = _dependent_in_range(c, lo_d, hi_d, d1, x0, xe)
                 return _clip(d, d0 - reach, d0 + reach)
 
             hit = leaves(x1, d1)
@@ -719,32 +736,20 @@ class SafetyNet(object):
             on_its_way = _hull_violation(c, lo_d, hi_d, start) is not None
             # Holding the independent, the dependent heads for a value valid along the
             # whole step asked for (so that the next command can take it), else at x0.
-            whole = d0
-            if movable:
-                whole = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, x1))
-                if leaves(x0, whole) is not None:
-                    whole = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, x0))
+            whole = follow(x1)
+            if leaves(x0, whole) is not None:
+                whole = follow(x0)
             best = (x0, whole)
             if leaves(x0, whole) is not None:
                 best = (x0, d0)
             for _ in range(0 if on_its_way else BOX_BISECTIONS):
                 mid = (good + bad) / 2
                 xe = x0 + mid * (x1 - x0)
-                de = d0
-                if movable:
-                    de = within_reach(_dependent_in_range(c, lo_d, hi_d, d1, x0, xe))
+                de = follow(xe)
                 if leaves(xe, de) is None:
                     good, best = mid, (xe, de)
                 else:
                     bad = mid
-            since = ""
-            if len(start) > 1:
-                since = " (measured at %s %.6g, %s %.6g)" % (
-                    c.independent,
-                    start[1][0],
-                    c.dependent,
-                    start[1][1],
-                )
             if hit is None:  # in range all the way, but the dependent cannot keep up
                 self._note(
                     changes,
@@ -764,6 +769,14 @@ class SafetyNet(object):
                     ),
                 )
             else:
+                since = ""
+                if len(start) > 1:
+                    since = " (measured at %s %.6g, %s %.6g)" % (
+                        c.independent,
+                        start[1][0],
+                        c.dependent,
+                        start[1][1],
+                    )
                 self._note(
                     changes,
                     c.dependent,
