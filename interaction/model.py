@@ -645,12 +645,6 @@ def load_model(path: str | pathlib.Path) -> InteractionModel:
         raise
     except InteractionError as exc:
         raise ModelFileError(f"model {where} is inconsistent: {exc}") from exc
-    hidden = mapping.weights["hidden.weight"].shape[0]
-    if hidden != config.hidden:
-        raise ModelFileError(
-            f"model {where} is inconsistent: its config says {config.hidden} hidden units,"
-            f" its arrays hold {hidden}"
-        )
     model = InteractionModel(
         actor_features, reactor_features, actor_space, reactor_space, mapping, config, metadata
     )
@@ -663,6 +657,12 @@ def _check_consistent(model: InteractionModel, where: str) -> None:
         raise ModelFileError(
             f"model {where}: mapping kind {model.mapping.kind!r} does not match the "
             f"config's net {model.config.net!r}"
+        )
+    hidden = model.mapping.weights["hidden.weight"].shape[0]
+    if hidden != model.config.hidden:
+        raise ModelFileError(
+            f"model {where} is inconsistent: its config says {model.config.hidden} hidden"
+            f" units, its arrays hold {hidden}"
         )
     checks = (
         ("actor features", model.actor_features.dim, model.actor_space.feature_dim),
