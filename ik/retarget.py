@@ -256,6 +256,15 @@ class RetargetResult:
         """Frame ``i`` as NAOqi joint name -> angle [rad]."""
         return NAO_V6.from_array(self.angles[i])
 
+    def with_rows(self, rows: np.ndarray, other: RetargetResult) -> RetargetResult:
+        """A copy whose frames ``rows`` are ``other``'s (one row of ``other`` per index)."""
+        merged = {}
+        for f in fields(self):
+            column = getattr(self, f.name).copy()
+            column[rows] = getattr(other, f.name)
+            merged[f.name] = column
+        return RetargetResult(**merged)
+
 
 def _reach_range(arm: ArmSolver) -> tuple[float, float]:
     """Shortest and longest shoulder -> gripper distance [m] the arm can make."""
@@ -713,16 +722,7 @@ class Retargeter:
         again = self._balanced(
             angles[idx], saved[0][idx], saved[1][idx], saved[2][idx], hand_error[idx]
         )
-        fields_out = {}
-        for name in ("angles", "margin", "com_in_torso", "up_in_torso", "hand_error"):
-            arr = getattr(result, name).copy()
-            arr[idx] = getattr(again, name)
-            fields_out[name] = arr
-        shift = result.balance_shift.copy()
-        shift[idx] = again.balance_shift
-        retry = result.upright_retry.copy()
-        retry[idx] = again.upright_retry
-        return RetargetResult(balance_shift=shift, upright_retry=retry, **fields_out)
+        return result.with_rows(idx, again)
 
     # ---------------------------------------------------------------------------- public
 
@@ -831,17 +831,7 @@ class Retargeter:
             return as_is
         if kept.any():
             redo = np.flatnonzero(~kept)
-            solved = self._rebalance(q[redo])
-            merged = {}
-            for name in ("angles", "margin", "com_in_torso", "up_in_torso", "hand_error"):
-                arr = getattr(as_is, name).copy()
-                arr[redo] = getattr(solved, name)
-                merged[name] = arr
-            shift = as_is.balance_shift.copy()
-            shift[redo] = solved.balance_shift
-            retry = as_is.upright_retry.copy()
-            retry[redo] = solved.upright_retry
-            return RetargetResult(balance_shift=shift, upright_retry=retry, **merged)
+            return as_is.with_rows(redo, self._rebalance(q[redo]))
         return self._rebalance(q)
 
     def _already_safe(self, q: np.ndarray) -> tuple[np.ndarray, RetargetResult]:

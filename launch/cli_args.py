@@ -93,24 +93,29 @@ def zmq_endpoint(text: str) -> str:
     return text
 
 
+def _existing(text: str, folder: bool) -> Path:
+    """``text`` as a path that names an existing folder (``folder``) or file."""
+    path = Path(text)
+    want, other = ("folder", "file") if folder else ("file", "folder")
+    if path.is_dir() if folder else path.is_file():
+        return path
+    if not path.exists():
+        problem = f"no such {want}"
+    elif path.is_file() or path.is_dir():
+        problem = f"is a {other}, not a {want}"
+    else:  # a device, a pipe, a socket
+        problem = f"is not a {want}"
+    raise argparse.ArgumentTypeError(f"{text!r}: {problem}")
+
+
 def existing_file(text: str) -> Path:
     """A path that names an existing file."""
-    path = Path(text)
-    if not path.is_file():
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: {'is a folder, not a file' if path.is_dir() else 'no such file'}"
-        )
-    return path
+    return _existing(text, folder=False)
 
 
 def existing_dir(text: str) -> Path:
     """A path that names an existing folder."""
-    path = Path(text)
-    if not path.is_dir():
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: {'is a file, not a folder' if path.exists() else 'no such folder'}"
-        )
-    return path
+    return _existing(text, folder=True)
 
 
 def new_file(text: str) -> Path:

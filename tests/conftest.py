@@ -56,3 +56,30 @@ def py27() -> list[str]:
         "needs pyenv's Python 2.7.18 with msgpack (bash scripts/setup_peers.sh installs it)",
     )
     return command
+
+
+@pytest.fixture
+def sim():
+    """A kinematic simulated NAO on loopback (its own record: ``MockRobot.*``)."""
+    from nao_duet.robot.mock.simulator import SimulatedNao
+
+    nao = SimulatedNao().start()
+    yield nao
+    nao.stop()
+
+
+@pytest.fixture
+def start_shim(sim):
+    """``start(*options)``: a shim in a thread on ``sim`` with those command-line options
+    (stopped after the test)."""
+    from nao_duet.robot.shim.harness import SimulatedNaoBackend, start_shim_in_thread
+
+    running = []
+
+    def start(*args: str):
+        running.append(start_shim_in_thread(SimulatedNaoBackend(sim), *args))
+        return running[-1]
+
+    yield start
+    for shim in running:
+        shim.stop()

@@ -9,45 +9,20 @@ places, and every connection's first blocking call runs at once.
 from __future__ import annotations
 
 import socket
-import threading
 import types
 
 import msgpack
 import pytest
+from holding_handler import HoldingHandler
 from nao_duet.robot import rpc_server
 from nao_duet.robot.rpc_client import RpcClient
 from nao_duet.robot.rpc_server import RpcServer, _Connection
 from threads import wait_until
 
 
-class Handler:
-    """``T.echo`` answers its params; ``T.hold`` blocks until ``release`` (30 s at most)."""
-
-    def __init__(self) -> None:
-        self.release = threading.Event()
-        self.holding = 0
-        self.lock = threading.Lock()
-        self.bad: list[str] = []
-
-    def is_blocking(self, method: str) -> bool:
-        return method in ("T.hold", "T.quick")
-
-    def handle(self, method, params, context):
-        if method == "T.hold":
-            with self.lock:
-                self.holding += 1
-            self.release.wait(30.0)
-            with self.lock:
-                self.holding -= 1
-        return params
-
-    def on_bad_input(self, peer, reason):
-        self.bad.append(reason)
-
-
 @pytest.fixture
 def handler():
-    h = Handler()
+    h = HoldingHandler()
     yield h
     h.release.set()
 

@@ -9,6 +9,7 @@ import sys
 import threading
 
 import pytest
+from holding_handler import HoldingHandler
 from nao_duet.robot.exceptions import ConnectionLostError, RemoteError
 from nao_duet.robot.rpc_client import RpcClient
 from nao_duet.robot.rpc_server import RpcServer
@@ -20,32 +21,6 @@ REFUSED = (
     "T.hold: refused, already 8 blocking calls in flight on this connection"
     " (the server's max_blocking_calls); wait for one to finish"
 )
-
-
-class HoldingHandler:
-    """``T.hold`` blocks until ``release`` is set (at most 30 s); ``T.quick`` returns."""
-
-    def __init__(self) -> None:
-        self.release = threading.Event()
-        self.holding = 0
-        self.lock = threading.Lock()
-        self.bad: list[str] = []
-
-    def is_blocking(self, method: str) -> bool:
-        return method in ("T.hold", "T.quick")
-
-    def handle(self, method, params, context):
-        if method == "T.hold":
-            with self.lock:
-                self.holding += 1
-            self.release.wait(30.0)
-            with self.lock:
-                self.holding -= 1
-            return "held"
-        return "quick"
-
-    def on_bad_input(self, peer, reason):
-        self.bad.append(reason)
 
 
 @pytest.fixture
@@ -70,7 +45,7 @@ def test_one_connection_cannot_starve_the_others(server, handler):
         assert wait_until(lambda: len(handler.bad) == 8)
         assert handler.holding == 8
         assert handler.bad == [REFUSED] * 8
-        assert other.call("T.quick", []) == "quick"  # served, not queued behind the greedy
+        assert other.call("T.quick", ["quick"]) == ["quick"]  # served, not queued behind the greedy
 
 
 def test_the_excess_request_gets_an_error_naming_the_limit(server, handler):
@@ -83,7 +58,7 @@ def test_the_excess_request_gets_an_error_naming_the_limit(server, handler):
         assert (info.value.type_name, info.value.message) == ("RuntimeError", REFUSED)
         handler.release.set()  # finished calls free their places
         assert wait_until(lambda: handler.holding == 0)
-        assert client.call("T.quick", []) == "quick"
+        assert client.call("T.quick", ["quick"]) == ["quick"]
 
 
 @pytest.mark.parametrize(("workers", "cap"), [(16, 16), (16, 0), (4, 8)])

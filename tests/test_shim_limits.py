@@ -16,36 +16,15 @@ import msgpack
 import pytest
 from nao_duet.robot import naoqi_api
 from nao_duet.robot.mock import simulator
-from nao_duet.robot.mock.simulator import SimulatedNao
 from nao_duet.robot.session import Session
 from nao_duet.robot.shim import SHIM_PROGRAM
 from nao_duet.robot.shim import nao_duet_shim as shim
-from nao_duet.robot.shim.harness import SimulatedNaoBackend, shim_url, start_shim_in_thread
+from nao_duet.robot.shim.harness import shim_url
 from nao_duet.robot.shim.nao_duet_shim import arguments, cli
 
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def sim():
-    nao = SimulatedNao().start()
-    yield nao
-    nao.stop()
-
-
-@pytest.fixture
-def start_shim(sim):
-    running = []
-
-    def start(*args: str):
-        running.append(start_shim_in_thread(SimulatedNaoBackend(sim), *args))
-        return running[-1]
-
-    yield start
-    for running_shim in running:
-        running_shim.stop()
 
 
 def connect(running, timeout: float = 10.0) -> Session:

@@ -17,34 +17,11 @@ import numpy as np
 import pytest
 from nao_duet.robot.exceptions import ConnectionLostError, RemoteError, RobotConnectionError
 from nao_duet.robot.joints import NAO_V6
-from nao_duet.robot.mock.simulator import SimulatedNao
 from nao_duet.robot.session import Session
-from nao_duet.robot.shim.harness import SimulatedNaoBackend, shim_url, start_shim_in_thread
+from nao_duet.robot.shim.harness import shim_url
 from threads import wait_for
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def sim():
-    nao = SimulatedNao().start()
-    yield nao
-    nao.stop()
-
-
-@pytest.fixture
-def start_shim(sim):
-    """Start a shim on the simulator with the given command-line options."""
-    running = []
-
-    def start(*args: str):
-        shim = start_shim_in_thread(SimulatedNaoBackend(sim), *args)
-        running.append(shim)
-        return shim
-
-    yield start
-    for shim in running:
-        shim.stop()
 
 
 def connect(shim, timeout: float = 5.0) -> Session:
