@@ -107,7 +107,7 @@ def test_estop_ends_producer_commands_within_a_cycle_and_stays_safe(mock, tmp_pa
     assert mock_robot.getViolations(0) == []
     commands = read_telemetry(tmp_path / "estop.telemetry").of_kind("command")
     # every tick that started after the trip was observed is an e-stop tick
-    late_run = [c for c in commands if c["mode"] == "run" and c["t"] > tripped_at]
+    late_run = [c for c in commands if c["mode"] == "run" and c["woke"] > tripped_at]
     assert late_run == []
     first_estop = next(i for i, c in enumerate(commands) if c["mode"] == "estop")
     assert all(c["mode"] in ("estop", "stopping") for c in commands[first_estop:])
