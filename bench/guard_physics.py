@@ -7,8 +7,11 @@ own record (``MockRobot.getPhysics``) and prints JSON: falls, the centre of pres
 least margin to the sole outline and to the FSR polygon, foot lift-off and slip,
 self-contacts, torque saturation, and the stage's interventions from the run's report.
 
-Usage: ``python bench/guard_physics.py [--data ../shared/data] [--runs dry,safety,...]
-[--compare] [--duration 8]``. Runs are kept short (``run.duration_s``).
+Usage: ``python bench/guard_physics.py [--data ../shared/data] [--runs dry,safety,...|all]
+[--seeds 0,1,2] [--compare] [--duration 8] [--set KEY=VALUE ...]``. Runs are kept short
+(``run.duration_s``). ``all`` is the dry run, the safety test, and SBU and K3HI punching
+and kicking in robot and character mode; the summary counts the runs that meet issue 17's
+bar (:func:`~nao_duet.robot.mock.physics_record.unmet_standing_criteria`).
 """
 
 from __future__ import annotations
@@ -25,18 +28,18 @@ REPO = Path(__file__).resolve().parent.parent
 RUNS = {
     "dry": ("dry_run.toml", []),
     "safety": ("safety_test.toml", []),
-    "sbu_punch_robot": ("dry_run.toml", ['data.datasets=["sbu"]', "data.interaction=punching"]),
-    "sbu_punch_character": (
-        "dry_run.toml",
-        ['data.datasets=["sbu"]', "data.interaction=punching", "run.mode=character"],
-    ),
-    "sbu_kick_robot": ("dry_run.toml", ['data.datasets=["sbu"]', "data.interaction=kicking"]),
-    "k3hi_punch_robot": ("dry_run.toml", ['data.datasets=["k3hi"]', "data.interaction=punching"]),
-    "k3hi_kick_character": (
-        "dry_run.toml",
-        ['data.datasets=["k3hi"]', "data.interaction=kicking", "run.mode=character"],
-    ),
 }
+for _data in ("sbu", "k3hi"):
+    for _short, _interaction in (("punch", "punching"), ("kick", "kicking")):
+        for _mode in ("robot", "character"):
+            RUNS[f"{_data}_{_short}_{_mode}"] = (
+                "dry_run.toml",
+                [
+                    f'data.datasets=["{_data}"]',
+                    f"data.interaction={_interaction}",
+                    f"run.mode={_mode}",
+                ],
+            )
 """Run type -> (launch config, overrides). The dataset runs train on ../shared/data."""
 
 
@@ -79,9 +82,8 @@ def run_one(
 
     config, sets = RUNS[name]
     with tempfile.TemporaryDirectory(prefix="guard-physics-") as tmp:
-        out = (
-            Path(keep) / f"{name}-{'guard' if guard else 'noguard'}" if keep else Path(tmp) / "out"
-        )
+        label = f"{name}-seed{seed}-{'guard' if guard else 'noguard'}"
+        out = Path(keep) / label if keep else Path(tmp) / "out"
         with spawn_mock_process(physics=True, log_dir=tmp, timeout=120.0) as mock:
             cmd = [
                 sys.executable,
@@ -125,31 +127,83 @@ def run_one(
     }
 
 
+DATA_SETS = ["model.variance=0.9"]
+"""Overrides of the dataset runs by default."""
+
 _STAGE_REASONS = ("feet", "balance_static", "balance_dynamic", "self_collision")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
-    parser.add_argument("--runs", default="dry,safety")
+    parser.add_argument(
+        "--runs", default="dry,safety", help=f"comma-separated, or all: {', '.join(RUNS)}"
+    )
     parser.add_argument("--compare", action="store_true", help="also run with the stage off")
     parser.add_argument("--off-only", action="store_true", help="only with the stage off")
     parser.add_argument("--duration", type=float, default=8.0, help="run.duration_s [s]")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default="0", help="comma-separated run.seed values")
     parser.add_argument("--keep", default="", help="keep each run's output folder under this")
     parser.add_argument("--set", action="append", default=[], help="more run overrides")
+    parser.add_argument(
+        "--data-set",
+        action="append",
+        default=None,
+        help="overrides of the dataset runs only (default: model.variance=0.9, the package's"
+        " default for recorded data; dry_run.toml keeps 0.99 for its clean synthetic set)",
+    )
     args = parser.parse_args()
+    names = list(RUNS) if args.runs == "all" else args.runs.split(",")
+    unknown = [n for n in names if n not in RUNS]
+    if unknown:
+        parser.error(f"--runs: unknown run type(s) {', '.join(unknown)}; known: {', '.join(RUNS)}")
+    seeds = [int(x) for x in args.seeds.split(",")]
     results = []
-    for name in args.runs.split(","):
-        modes = (False,) if args.off_only else (True, False) if args.compare else (True,)
-        for guard in modes:
-            results.append(
-                run_one(
-                    name, guard, args.data, args.duration, args.seed, args.keep, tuple(args.set)
+    for name in names:
+        for seed in seeds:
+            modes = (False,) if args.off_only else (True, False) if args.compare else (True,)
+            for guard in modes:
+                extra = list(args.set)
+                if name not in ("dry", "safety"):
+                    extra += DATA_SETS if args.data_set is None else args.data_set
+                results.append(
+                    run_one(name, guard, args.data, args.duration, seed, args.keep, tuple(extra))
                 )
-            )
-            print(json.dumps(results[-1]), file=sys.stderr, flush=True)
-    print(json.dumps({"bench": "guard_physics", "results": results}, indent=1))
+                results[-1]["seed"] = seed
+                print(json.dumps(results[-1]), file=sys.stderr, flush=True)
+    print(
+        json.dumps(
+            {"bench": "guard_physics", "summary": summarise(results), "results": results},
+            indent=1,
+        )
+    )
+
+
+def summarise(results: list[dict]) -> dict:
+    """Per stage setting: how many runs met issue 17's bar, and the worst figures."""
+    out = {}
+    for guard in (True, False):
+        rows = [r for r in results if r["guard"] is guard]
+        if not rows:
+            continue
+        ph = [r["physics"] for r in rows]
+        cop = [p["min_cop_margin_sole_mm"] for p in ph if p["min_cop_margin_sole_mm"] is not None]
+        out["stage_on" if guard else "stage_off"] = {
+            "runs": len(rows),
+            "met_the_bar": sum(not r["unmet_standing_criteria"] for r in rows),
+            "falls": sum(p["fell"] for p in ph),
+            "min_cop_margin_sole_mm": min(cop, default=None),
+            "lift_off_episodes": sum(p["lift_off_episodes"] for p in ph),
+            "max_slip_mm": max(p["max_slip_mm"] for p in ph),
+            "self_contact_runs": sum(bool(p["self_contacts"]) for p in ph),
+            "saturation_longest_s": max(p["saturation_longest_s"] for p in ph),
+            "unmet": {
+                f"{r['run']}/seed{r['seed']}": r["unmet_standing_criteria"]
+                for r in rows
+                if r["unmet_standing_criteria"]
+            },
+        }
+    return out
 
 
 if __name__ == "__main__":
