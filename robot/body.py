@@ -397,6 +397,9 @@ def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndar
     # s on the first segment for the lines' closest points (0 for parallel lines), then t
     # for that s; a t outside [0, 1] is clamped and s recomputed for it (Ericson's order).
     s = np.minimum(np.maximum((b * f - c * e) / np.maximum(a * e - b * b, tiny), 0.0), 1.0)
+    # A second segment of zero length (a sphere) leaves that formula 0/0: its s is the
+    # first segment's closest point to the point (Ericson's e <= eps case).
+    s = np.where(e <= tiny, np.minimum(np.maximum(-c / a_safe, 0.0), 1.0), s)
     t = (b * s + f) / e_safe
     t_clamped = np.minimum(np.maximum(t, 0.0), 1.0)
     s = np.where(t != t_clamped, np.minimum(np.maximum((b * t_clamped - c) / a_safe, 0.0), 1.0), s)
