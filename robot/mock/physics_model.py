@@ -148,8 +148,8 @@ def _v(values) -> str:
     return " ".join(f"{float(v):.9g}" for v in values)
 
 
-def _shape_xml(shape: dict) -> str:
-    name = quoteattr(shape["name"])
+def _shape_xml(shape: dict, prefix: str = "") -> str:
+    name = quoteattr(prefix + shape["name"])
     kind = shape["type"]
     if kind == "capsule":
         return (
@@ -166,6 +166,92 @@ def _shape_xml(shape: dict) -> str:
             f' size="{shape["radius"]:.9g}"/>'
         )
     raise PhysicsModelError(f"collision shape {shape['name']!r}: unknown type {kind!r}")
+
+
+def _read_kinematics(path: Path) -> dict:
+    """The kinematics file's content, its needed keys checked."""
+    try:
+        raw = json.loads(path.read_text())
+        for key in ("joints", "links", "fixed_frames", "root"):
+            raw[key]  # noqa: B018 (presence)
+        raw["collision"]["shapes"]  # noqa: B018
+        raw["collision"]["self_pairs"]  # noqa: B018
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise PhysicsModelError(f"kinematics file {path}: {type(exc).__name__}: {exc}") from exc
+    return raw
+
+
+def _tree_xml(
+    raw: dict,
+    path: Path,
+    table: JointTable,
+    servos: dict[str, ServoParameters] | None,
+    prefix: str = "",
+) -> list[str]:
+    """The root link's inside and its subtree as MJCF lines (indented from 0): inertials,
+    collision shapes, sites (the sole frames, the hands' centres) and one hinge per joint
+    with its range; with ``servos`` also its damping and armature. Every name is prefixed
+    with ``prefix`` (several robots in one model)."""
+    joints, links, frames = raw["joints"], raw["links"], raw["fixed_frames"]
+    children: dict[str, list[dict]] = {}
+    for j in joints:
+        children.setdefault(j["parent"], []).append(j)
+    shapes_of: dict[str, list[dict]] = {}
+    for s in raw["collision"]["shapes"]:
+        shapes_of.setdefault(s["link"], []).append(s)
+    sites_of: dict[str, list[tuple[str, list[float], list[float]]]] = {}
+    for f in frames:
+        sites_of.setdefault(f["parent"], []).append((f["name"], f["xyz"], f.get("rpy", [0, 0, 0])))
+
+    def inertial(link: str) -> str:
+        m = links.get(link)
+        if m is None:
+            raise PhysicsModelError(f"kinematics file {path}: link {link!r} has no mass")
+        i = m.get("inertia_kgm2")
+        if i is None:
+            raise PhysicsModelError(
+                f"kinematics file {path}: link {link!r} has no inertia"
+                " (re-run tools/build_kinematics.py)"
+            )
+        full = [i["ixx"], i["iyy"], i["izz"], i["ixy"], i["ixz"], i["iyz"]]
+        return (
+            f'<inertial pos="{_v(m["com_m"])}" mass="{m["mass_kg"]:.9g}" fullinertia="{_v(full)}"/>'
+        )
+
+    def site(name: str, xyz, rpy) -> str:
+        quat = "" if not any(rpy) else f' quat="{_v(_quat_from_rpy(rpy))}"'
+        return f'<site name="{prefix}{name}" pos="{_v(xyz)}"{quat}/>'
+
+    def body(link: str, depth: int) -> list[str]:
+        pad = "  " * depth
+        out = [pad + inertial(link)]
+        out += [pad + _shape_xml(s, prefix) for s in shapes_of.get(link, ())]
+        out += [pad + site(n, xyz, rpy) for n, xyz, rpy in sites_of.get(link, ())]
+        for j in children.get(link, ()):
+            name = j["name"]
+            if name.endswith("Hand"):  # not simulated: a site where the hand's centre is
+                out.append(pad + site(name, j["xyz"], [0, 0, 0]))
+                continue
+            joint = table.joint(name)
+            axis = np.asarray(j["axis"], dtype=float)
+            axis /= np.linalg.norm(axis)
+            out.append(
+                f'{pad}<body name="{prefix}{j["child"]}" pos="{_v(j["xyz"])}"'
+                f' quat="{_v(_quat_from_rpy(j["rpy"]))}">'
+            )
+            dynamics = ""
+            if servos is not None:
+                servo = servos[table.hip_master if name == table.hip_slave else name]
+                dynamics = f' damping="{servo.damping:.9g}" armature="{servo.armature:.9g}"'
+            out.append(
+                f'{pad}  <joint name="{prefix}{name}" axis="{_v(axis)}"'
+                f' range="{joint.lower:.9g} {joint.upper:.9g}"{dynamics}/>'
+            )
+            out += body(j["child"], depth + 1)
+            out.append(f"{pad}</body>")
+        return out
+
+    return body(raw["root"], 0)
 
 
 def build_mjcf(
@@ -191,69 +277,11 @@ def build_mjcf(
         PhysicsModelError: the data file is missing or incomplete.
     """
     path = Path(kinematics) if kinematics is not None else kinematics_file()
-    try:
-        raw = json.loads(path.read_text())
-        joints = raw["joints"]
-        links = raw["links"]
-        frames = raw["fixed_frames"]
-        shapes = raw["collision"]["shapes"]
-        pairs = raw["collision"]["self_pairs"]
-        root = raw["root"]
-    except (OSError, KeyError, TypeError, ValueError) as exc:
-        raise PhysicsModelError(f"kinematics file {path}: {type(exc).__name__}: {exc}") from exc
-    children: dict[str, list[dict]] = {}
-    for j in joints:
-        children.setdefault(j["parent"], []).append(j)
-    shapes_of: dict[str, list[dict]] = {}
-    for s in shapes:
-        shapes_of.setdefault(s["link"], []).append(s)
-    sites_of: dict[str, list[tuple[str, list[float]]]] = {}
-    for f in frames:
-        sites_of.setdefault(f["parent"], []).append((f["name"], f["xyz"]))
+    raw = _read_kinematics(path)
     servos = {s.joint: s for s in servo_parameters(table, cycle, gain_scale)}
-
-    def inertial(link: str) -> str:
-        m = links.get(link)
-        if m is None:
-            raise PhysicsModelError(f"kinematics file {path}: link {link!r} has no mass")
-        i = m.get("inertia_kgm2")
-        if i is None:
-            raise PhysicsModelError(
-                f"kinematics file {path}: link {link!r} has no inertia"
-                " (re-run tools/build_kinematics.py)"
-            )
-        full = [i["ixx"], i["iyy"], i["izz"], i["ixy"], i["ixz"], i["iyz"]]
-        return (
-            f'<inertial pos="{_v(m["com_m"])}" mass="{m["mass_kg"]:.9g}" fullinertia="{_v(full)}"/>'
-        )
-
-    def body(link: str, depth: int) -> list[str]:
-        pad = "  " * depth
-        out = [pad + inertial(link)]
-        out += [pad + _shape_xml(s) for s in shapes_of.get(link, ())]
-        out += [f'{pad}<site name="{n}" pos="{_v(xyz)}"/>' for n, xyz in sites_of.get(link, ())]
-        for j in children.get(link, ()):
-            name = j["name"]
-            if name.endswith("Hand"):  # not simulated: a site where the hand's centre is
-                out.append(f'{pad}<site name="{name}" pos="{_v(j["xyz"])}"/>')
-                continue
-            joint = table.joint(name)
-            servo = servos.get(table.hip_master if name == table.hip_slave else name)
-            axis = np.asarray(j["axis"], dtype=float)
-            axis /= np.linalg.norm(axis)
-            out.append(
-                f'{pad}<body name="{j["child"]}" pos="{_v(j["xyz"])}"'
-                f' quat="{_v(_quat_from_rpy(j["rpy"]))}">'
-            )
-            out.append(
-                f'{pad}  <joint name="{name}" axis="{_v(axis)}"'
-                f' range="{joint.lower:.9g} {joint.upper:.9g}"'
-                f' damping="{servo.damping:.9g}" armature="{servo.armature:.9g}"/>'
-            )
-            out += body(j["child"], depth + 1)
-            out.append(f"{pad}</body>")
-        return out
-
+    tree = _tree_xml(raw, path, table, servos)
+    pairs = raw["collision"]["self_pairs"]
+    root = raw["root"]
     actuators = [
         f'<position name="{s.joint}" joint="{s.joint}" kp="{s.kp:.9g}"'
         f' forcerange="{-s.stall_torque:.9g} {s.stall_torque:.9g}"'
@@ -276,7 +304,7 @@ def build_mjcf(
             f' priority="1" friction="{friction:.9g} 0.005 0.0001" solref="{solref}"/>',
             f'    <body name="{root}" pos="0 0 0.5">',
             '      <freejoint name="root"/>',
-            *body(root, 3),
+            *("      " + line for line in tree),
             "    </body>",
             "  </worldbody>",
             "  <equality>",
@@ -289,6 +317,64 @@ def build_mjcf(
             "  <actuator>",
             *("    " + a for a in actuators),
             "  </actuator>",
+            "</mujoco>",
+        ]
+    )
+
+
+def build_kinematic_mjcf(
+    pairs: list[tuple[str, str]] | tuple[tuple[str, str], ...],
+    margin: float,
+    copies: int = 1,
+    table: JointTable = NAO_V6,
+    kinematics: str | Path | None = None,
+) -> str:
+    """An MJCF document of ``copies`` kinematic NAOs for geometry queries, no dynamics.
+
+    The same links, joints, masses, sites and collision shapes as :func:`build_mjcf`, but
+    each torso is fixed to the world (the safety chain's frame), there is no floor and no
+    actuator, and only ``pairs`` (shape names) collide, each within its copy, with a
+    contact reported while the surfaces are closer than ``margin`` [m] (the contact's
+    ``dist``). Copy ``c``'s names carry the prefix ``c{c}/`` when ``copies > 1``.
+    ``RHipYawPitch`` is a free hinge here: the caller sets it to ``LHipYawPitch``.
+
+    Raises:
+        PhysicsModelError: the data file is missing or incomplete, or the arguments bad.
+    """
+    if not (isinstance(copies, int) and 1 <= copies <= 256):
+        raise PhysicsModelError(f"copies must be an int in [1, 256], got {copies!r}")
+    if not (math.isfinite(margin) and 0 <= margin < 1):
+        raise PhysicsModelError(f"margin must be in [0, 1) m, got {margin!r}")
+    path = Path(kinematics) if kinematics is not None else kinematics_file()
+    raw = _read_kinematics(path)
+    known = {s["name"] for s in raw["collision"]["shapes"]}
+    for a, b in pairs:
+        if a not in known or b not in known:
+            raise PhysicsModelError(f"pair ({a}, {b}) names an unknown shape")
+    bodies, contacts = [], []
+    for c in range(copies):
+        prefix = f"c{c}/" if copies > 1 else ""
+        bodies.append(f'    <body name="{prefix}{raw["root"]}">')
+        bodies += ["      " + line for line in _tree_xml(raw, path, table, None, prefix)]
+        bodies.append("    </body>")
+        contacts += [
+            f'    <pair geom1="{prefix}{a}" geom2="{prefix}{b}" margin="{margin:.9g}"/>'
+            for a, b in pairs
+        ]
+    return "\n".join(
+        [
+            '<mujoco model="nao_v6_kinematic">',
+            '  <compiler angle="radian" autolimits="true"/>',
+            "  <default>",
+            '    <geom contype="0" conaffinity="0"/>',
+            '    <site size="0.005"/>',
+            "  </default>",
+            "  <worldbody>",
+            *bodies,
+            "  </worldbody>",
+            "  <contact>",
+            *contacts,
+            "  </contact>",
             "</mujoco>",
         ]
     )
