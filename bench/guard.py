@@ -13,9 +13,12 @@ Each workload (3,000 requests) is streamed through ``SafetyFilter`` without the 
 * ``random``: a new random target in the joint ranges every 10 ticks, with NaN joints
   (the safety test's worst case).
 
-Reported per workload: median and p99 per command of the chain alone and with the stage
-[ms], the stage's own share (with minus without, at the median and p99), and the ratio.
-Prints JSON. Target: the stage's p99 <= 0.3 ms (issue 17).
+Reported per workload: median and p99 per command [ms] of the chain alone and with the
+stage (wall), the stage's share (with minus without, at the median and p99) and the ratio;
+the same chains' CPU time (``time.thread_time_ns``: the machine may be shared, and CPU
+time leaves out the time other processes take the core); and the stage's own time, wall
+and CPU, measured around its two calls inside the chain (``stage_own_*``: median and p99
+over all commands of all rounds). Prints JSON. Target: the stage's p99 <= 0.3 ms (issue 17).
 """
 
 from __future__ import annotations
@@ -68,15 +71,39 @@ def workload(kind: str, n: int, seed: int = 0) -> list[np.ndarray]:
     return requests
 
 
-def run(requests: list[np.ndarray], guard: bool) -> np.ndarray:
-    """Seconds per call, streaming ``requests`` through a fresh filter."""
+def run(requests: list[np.ndarray], guard: bool) -> dict[str, np.ndarray]:
+    """Per call [s]: the chain's wall and CPU time, and (with the stage) the stage's own
+    (``prepare`` + ``finish``, timed inside the chain), streaming ``requests`` through a
+    fresh filter."""
     chain = SafetyFilter(BASE, PERIOD, guard=GuardConfig() if guard else None)
-    times = np.empty(len(requests))
-    for k, request in enumerate(requests):
-        start = time.perf_counter()
+    n = len(requests)
+    out = {key: np.zeros(n) for key in ("wall", "cpu", "stage_wall", "stage_cpu")}
+    k = 0
+    if guard:
+        stage = chain.guard
+
+        def timed(method):
+            def call(*args):
+                w, c = time.perf_counter_ns(), time.thread_time_ns()
+                result = method(*args)
+                out["stage_cpu"][k] += time.thread_time_ns() - c
+                out["stage_wall"][k] += time.perf_counter_ns() - w
+                return result
+
+            return call
+
+        stage.prepare, stage.finish = timed(stage.prepare), timed(stage.finish)
+    for k, request in enumerate(requests):  # noqa: B007 (timed() reads k)
+        w, c = time.perf_counter_ns(), time.thread_time_ns()
         chain(request, PERIOD)
-        times[k] = time.perf_counter() - start
-    return times
+        out["cpu"][k] = time.thread_time_ns() - c
+        out["wall"][k] = time.perf_counter_ns() - w
+    return {key: v * 1e-9 for key, v in out.items()}
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    """Median and p99 [ms] of times [s]."""
+    return {"median_ms": float(np.median(x) * 1e3), "p99_ms": float(np.percentile(x, 99) * 1e3)}
 
 
 def main() -> None:
@@ -92,17 +119,26 @@ def main() -> None:
         for _ in range(args.rounds):
             base.append(run(requests, guard=False))
             staged.append(run(requests, guard=True))
-        b, s = np.concatenate(base) * 1e3, np.concatenate(staged) * 1e3
-        out["workloads"][kind] = {
-            "chain_median_ms": float(np.median(b)),
-            "chain_p99_ms": float(np.percentile(b, 99)),
-            "with_stage_median_ms": float(np.median(s)),
-            "with_stage_p99_ms": float(np.percentile(s, 99)),
-            "stage_median_ms": float(np.median(s) - np.median(b)),
-            "stage_p99_ms": float(np.percentile(s, 99) - np.percentile(b, 99)),
+
+        def joined(rounds, key):
+            return np.concatenate([r[key] for r in rounds])
+
+        b, s = joined(base, "wall"), joined(staged, "wall")
+        result = {
+            "chain_median_ms": float(np.median(b) * 1e3),
+            "chain_p99_ms": float(np.percentile(b, 99) * 1e3),
+            "with_stage_median_ms": float(np.median(s) * 1e3),
+            "with_stage_p99_ms": float(np.percentile(s, 99) * 1e3),
+            "stage_median_ms": float((np.median(s) - np.median(b)) * 1e3),
+            "stage_p99_ms": float((np.percentile(s, 99) - np.percentile(b, 99)) * 1e3),
             "ratio_median": float(np.median(s) / np.median(b)),
+            "chain_cpu": _stats(joined(base, "cpu")),
+            "with_stage_cpu": _stats(joined(staged, "cpu")),
+            "stage_own_wall": _stats(joined(staged, "stage_wall")),
+            "stage_own_cpu": _stats(joined(staged, "stage_cpu")),
         }
-        print(json.dumps({kind: out["workloads"][kind]}), file=sys.stderr, flush=True)
+        out["workloads"][kind] = result
+        print(json.dumps({kind: result}), file=sys.stderr, flush=True)
     print(json.dumps(out, indent=1))
 
 

@@ -42,8 +42,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 from nao_duet.robot.body import BodyModel, body_model
+from nao_duet.robot.body_mujoco import MjBody
 from nao_duet.robot.exceptions import RobotError
 from nao_duet.robot.joints import NAO_V6, JointTable
 
@@ -68,6 +70,9 @@ _NEWTON_STEPS = 3
 _DAMPING = 1e-4  # [m]: damped least squares, keeps the step finite at a stretched knee
 _JACOBIAN_STEP = 1e-5  # [rad]: finite-difference step of the relative-sole Jacobian
 _PATH_FACTOR = 1.25  # a point's path over one step against its chord (joint steps < 0.1 rad)
+_REPORT_EXTRA = 0.05  # [m]: pair distances are measured up to collision_margin + this
+_BOUND_SLACK = 0.0005  # [m]: a sample is measured unless its bound keeps the margin by this
+_EYE3, _EYE6 = np.eye(3), np.eye(6)
 
 
 class GuardConfigError(RobotError, ValueError):
@@ -161,7 +166,24 @@ class SupportPolygon:
 
     def margin(self, points: np.ndarray) -> np.ndarray:
         """Signed distance [m] of ``(..., 2)`` points inside the polygon (negative: out)."""
-        return np.min(points @ self.normals.T - self.offsets, axis=-1)
+        return (points @ self.normals.T - self.offsets).min(axis=-1)
+
+    def margin_of(self, x: float, y: float) -> float:
+        """:meth:`margin` of one point ``(x, y)`` [m], in plain floats (the per-tick path:
+        a handful of edges costs less in Python than a numpy call)."""
+        return min([nx * x + ny * y - c for nx, ny, c in self.edges])
+
+    @property
+    def edges(self) -> list[tuple[float, float, float]]:
+        """``(nx, ny, offset)`` per edge, as floats (made once)."""
+        edges = self.__dict__.get("_edge_list")
+        if edges is None:
+            edges = [
+                (float(a), float(b), float(c))
+                for (a, b), c in zip(self.normals, self.offsets, strict=True)
+            ]
+            object.__setattr__(self, "_edge_list", edges)
+        return edges
 
 
 @dataclass(frozen=True)
@@ -262,6 +284,10 @@ class SoleKeeper:
 class BodyGuard:
     """The stage with its state: the reference sole placement, recent centres of mass.
 
+    The geometry runs in MuJoCo (:class:`~nao_duet.robot.body_mujoco.MjBody`, the same
+    shapes as ``body``); ``body`` supplies the foot outlines, the checked pairs and the
+    retargeter's :class:`SoleKeeper` (:attr:`keeper`).
+
     Args:
         start: the posture the filter starts from [rad] (the standing robot's measured one).
         period: the tick period [s].
@@ -294,20 +320,43 @@ class BodyGuard:
         self._rate = np.asarray(max_step_rate, dtype=float)
         self._lower, self._upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         self._legs = np.array([table.index(n) for n in _LEG_JOINTS])
+        self._leg_lower, self._leg_upper = self._lower[self._legs], self._upper[self._legs]
+        self._leg_rate = self._rate[self._legs]
         self._hands = np.array([table.index(n) for n in ("LHand", "RHand")])
         self._master, self._slave = table.index(table.hip_master), table.index(table.hip_slave)
+        # Samples of a step: evenly spaced (the checks along the way), and a few small
+        # ones, so a motion from rest can start as slowly as its ZMP needs.
+        even = np.linspace(0.0, 1.0, config.fractions + 1)
+        self._fractions = np.union1d(even, [1 / 64, 1 / 32, 1 / 16])
+        self.geometry = MjBody(
+            self.body, len(self._fractions), config.collision_margin + _REPORT_EXTRA, table
+        )
+        g = self.geometry
+        self._select = g.leg_selection(_LEG_JOINTS, table.hip_slave, table.hip_master)
+        self._newton = (
+            np.zeros((6, 12)),  # the error's map of the four site Jacobians
+            np.zeros((3, 3)),  # [d]x
+            np.zeros((3, 3)),  # 0.5 L (tr(M) I - M)
+            np.zeros((6, 6)),  # damped Gram matrix, then its Cholesky factor
+            np.zeros(6),
+            np.zeros(len(_LEG_JOINTS)),
+        )
+        self._m, self._rel = np.zeros((3, 3)), np.zeros((3, 3))
         start = np.array(start, dtype=float)
-        t = self.body.transforms(start[None])
         self.keeper = SoleKeeper(start, self.body, table)
-        self._soles = self.body.sole_index
-        self._ref_rot, self._ref_pos = self.keeper.ref_rot, self.keeper.ref_pos
+        g.pose(start)
+        rl, pl, rr, pr = g.soles()
+        self._ref_rot = rl.T @ rr
+        self._ref_pos = rl.T @ (pr - pl)
+        self._ref_rot_t = self._ref_rot.T.copy()
+        self._ref_pos_list = self._ref_pos.tolist()
         # The polygon in the left sole's frame: both outlines, the right one placed by the
         # reference transform (the feet keep it, so the polygon is fixed).
         left = self.body.foot_outline["l_sole"]
         right = self.body.foot_outline["r_sole"]
         right_in_left = (self._ref_rot[:2, :2] @ right.T).T + self._ref_pos[:2]
         self.polygon = SupportPolygon.of(np.vstack([left, right_in_left]))
-        com = self._com_in_sole(t)[0]
+        com = rl.T @ (g.com() - pl)
         tilt = math.acos(min(1.0, float(self._ref_rot[2, 2])))
         self.active = bool(
             config.enabled
@@ -317,41 +366,88 @@ class BodyGuard:
         )
         n_hist = 2 * config.zmp_baseline
         self._history = np.repeat(com[None], n_hist, axis=0)  # oldest first
-        # Samples of a step: evenly spaced (the checks along the way), and a few small
-        # ones, so a motion from rest can start as slowly as its ZMP needs.
-        even = np.linspace(0.0, 1.0, config.fractions + 1)
-        self._fractions = np.union1d(even, [1 / 64, 1 / 32, 1 / 16])
+        self._zmp_gain = 1.0 / (GRAVITY * (config.zmp_baseline * self.period) ** 2)
+        self._zmp_of: np.ndarray | None = None  # the history the constants were made for
+        self._zmp_list: list[tuple[float, float, float]] = []
         self.last_verdict: GuardVerdict | None = None
         # The last command's state: centre of mass (sole frame), static margin, clearances.
-        segments = self.body.capsule_segments(t)
-        self._last = (
-            com,
-            float(self.polygon.margin(com[:2])),
-            self.body.clearances(t, segments)[0],
-        )
-        self._last_points = self.body.shape_points(t, segments)[0]
+        self._last = (com, float(self.polygon.margin(com[:2])), g.clearances())
+        self._last_points = g.points()
         self._undo: tuple | None = None
-        self._cached: tuple[np.ndarray, np.ndarray] | None = None  # (posture, transforms)
+        self._cached: np.ndarray | None = None  # the posture the geometry holds, its soles kept
 
     # ------------------------------------------------------------------------ geometry
 
-    def _com_in_sole(self, t: np.ndarray) -> np.ndarray:
-        """Centre of mass ``(K, 3)`` in the left sole's frame [m]."""
-        com = self.body.com(t)
-        left = t[:, self._soles[0]]
-        return (np.swapaxes(left[:, :3, :3], -1, -2) @ (com - left[:, :3, 3])[..., None])[..., 0]
+    def _sole_error(self) -> list[float]:
+        """The posed model's relative-sole error ``[x, y, z, rx, ry, rz]`` (m; rotation x
+        0.05 m, as :func:`_relative_error`); its frames stay in ``self._frames``."""
+        rl, pl, rr, pr = self.geometry.soles()
+        m, rel = self._m, self._rel
+        mujoco.mju_mulMatTMat(rel, rl, rr)
+        mujoco.mju_mulMatTMat(m, self._ref_rot, rel)  # reference-to-actual rotation
+        d = pr - pl
+        p = (rl.T @ d).tolist()
+        mm = m.ravel().tolist()
+        h = 0.5 * _ROTATION_LENGTH
+        ref = self._ref_pos_list
+        self._frames = (rl, d, mm)
+        return [
+            p[0] - ref[0],
+            p[1] - ref[1],
+            p[2] - ref[2],
+            h * (mm[7] - mm[5]),
+            h * (mm[2] - mm[6]),
+            h * (mm[3] - mm[1]),
+        ]
+
+    def _feet_ok_one(self, e: np.ndarray) -> bool:
+        cfg = self.config
+        p = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        r = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]) / _ROTATION_LENGTH
+        return p <= cfg.sole_tolerance and r <= cfg.sole_rotation_tolerance
 
     def sole_error(self, q: np.ndarray) -> np.ndarray:
         """``(K, 6)`` relative-sole error of postures ``(K, 26)`` (m; rotation x 0.05 m)."""
         return self.keeper.error(q)
 
-    def _feet_ok(self, error: np.ndarray) -> np.ndarray:
-        p, r = SoleKeeper.sizes(error)
-        return (p <= self.config.sole_tolerance) & (r <= self.config.sole_rotation_tolerance)
-
     def _project_legs(self, q: np.ndarray, steps: int) -> np.ndarray:
-        """``q`` with its leg angles moved onto the reference sole placement."""
-        return self.keeper.project(q[None], steps, 0.1 * self.config.sole_tolerance)[0]
+        """``q`` with its 11 leg angles moved onto the reference sole placement: damped
+        Newton steps (least change in joint space) on MuJoCo's analytic sole Jacobians,
+        until the error is below a tenth of ``sole_tolerance`` [m]."""
+        q = np.array(q, dtype=float)
+        g = self.geometry
+        legs, stop = self._legs, 0.1 * self.config.sole_tolerance
+        mix, skew, tmp, gram, sol, step = self._newton
+        for _ in range(steps):
+            g.pose(q)
+            e = self._sole_error()
+            if max(map(abs, e)) < stop:
+                break
+            rl, d, mm = self._frames
+            rl_t = rl.T
+            # d/dq of R_l^T (p_r - p_l): R_l^T (J_pr - J_pl + [d]x J_rl); of the rotation
+            # error 0.5 vee(M - M^T), M = A^T R_l^T R_r: 0.5 (tr(M) I - M) A^T R_l^T
+            # (J_rr - J_rl). Both as one (6, 12) map of the four stacked site Jacobians.
+            dx, dy, dz = d.tolist()
+            skew[0, 1], skew[0, 2], skew[1, 2] = -dz, dy, -dx
+            skew[1, 0], skew[2, 0], skew[2, 1] = dz, -dy, dx
+            np.negative(rl_t, out=mix[:3, 0:3])
+            np.matmul(rl_t, skew, out=mix[:3, 3:6])
+            mix[:3, 6:9] = rl_t
+            np.negative(self._m, out=tmp)
+            tmp.flat[::4] += mm[0] + mm[4] + mm[8]
+            tmp *= 0.5 * _ROTATION_LENGTH
+            np.matmul(tmp, self._ref_rot_t @ rl_t, out=mix[3:, 9:12])
+            np.negative(mix[3:, 9:12], out=mix[3:, 3:6])
+            jac = mix @ (g.sole_jacobians() @ self._select)  # (6, 11)
+            np.matmul(jac, jac.T, out=gram)
+            gram.flat[::7] += _DAMPING**2
+            mujoco.mju_cholFactor(gram, 0.0)
+            mujoco.mju_cholSolve(sol, gram, np.array(e))
+            mujoco.mju_mulMatTVec(step, jac, sol)
+            q[legs] -= step
+            q[self._slave] = q[self._master]
+        return q
 
     # --------------------------------------------------------------------------- stage
 
@@ -362,39 +458,50 @@ class BodyGuard:
             return request
         x = np.array(request, dtype=float)
         legs = self._legs
-        finite = np.isfinite(x[legs])
+        finite_all = np.isfinite(x)
+        finite = finite_all[legs]
         if not finite.all():  # a held leg joint: the whole legs hold
             x[legs[finite]] = last[legs[finite]]
             return x
         x[self._slave] = x[self._master]
-        lo, hi = self._lower[legs], self._upper[legs]
-        x[legs] = np.clip(x[legs], lo, hi)
-        held = ~np.isfinite(x)  # arms or head held: the limits hold them, FK needs numbers
-        if held.any():
+        x[legs] = np.minimum(np.maximum(x[legs], self._leg_lower), self._leg_upper)
+        held = ~finite_all  # arms or head held: the limits hold them, FK needs numbers
+        any_held = not finite_all.all()
+        if any_held:
             x[held] = last[held]
-        t = self.body.transforms(x[None])
-        if not self._feet_ok(_relative_error(t, self._soles, self._ref_rot, self._ref_pos))[0]:
+        self._cached = None
+        x_legs, last_legs = x[legs], last[legs]
+        if x_legs.tolist() == last_legs.tolist():
+            # The last command's legs: they keep the soles (checked when it was sent) and
+            # take no step.
+            if any_held:
+                x[held] = np.asarray(request, dtype=float)[held]
+            return x
+        self.geometry.pose(x)
+        posed = True
+        if not self._feet_ok_one(self._sole_error()):
             x = self._project_legs(x, _NEWTON_STEPS)
-            t = None
+            posed = False
         try:
             dt = float(elapsed)
         except (TypeError, ValueError):
             dt = 0.0  # apply_limits names the problem
         dt = min(dt, self.period) if math.isfinite(dt) and dt > 0 else 0.0
-        window = self._rate[legs] * dt
-        delta = x[legs] - last[legs]
+        window = self._leg_rate * dt
+        delta = x[legs] - last_legs
         over = np.abs(delta) > window
         if over.any():
             share = float(np.min(window[over] / np.abs(delta[over])))
-            x[legs] = last[legs] + share * delta
+            x[legs] = last_legs + share * delta
             x[self._slave] = x[self._master]
             x = self._project_legs(x, 1)
             # The re-projection moves the legs by second-order amounts: keep them inside.
-            x[legs] = np.clip(x[legs], last[legs] - window, last[legs] + window)
-            t = None
+            x[legs] = np.minimum(np.maximum(x[legs], last_legs - window), last_legs + window)
+            posed = False
         x[self._slave] = x[self._master]
-        self._cached = (x.copy(), t) if t is not None else None
-        if held.any():
+        if posed:
+            self._cached = x.copy()
+        if any_held:
             x[held] = np.asarray(request, dtype=float)[held]
         return x
 
@@ -404,15 +511,16 @@ class BodyGuard:
             v = GuardVerdict(command, None, 1.0, math.nan, math.nan, math.nan)
             self.last_verdict = v
             return v
+        g = self.geometry
         cached, self._cached = self._cached, None
         legs = self._legs
-        if cached is not None and np.array_equal(cached[0], command):
-            t, feet_ok = cached[1], True  # prepare found these legs keep the soles
+        if cached is not None and cached.tolist() == command.tolist():
+            feet_ok = True  # prepare posed these legs and found they keep the soles
         else:
-            t = self.body.transforms(command[None])
+            g.pose(command)
             # Legs the last command had keep the soles (it was checked when it was sent).
-            feet_ok = np.array_equal(command[legs], last[legs]) or bool(
-                self._feet_ok(_relative_error(t, self._soles, self._ref_rot, self._ref_pos))[0]
+            feet_ok = command[legs].tolist() == last[legs].tolist() or self._feet_ok_one(
+                self._sole_error()
             )
         reason = None
         x = command
@@ -420,61 +528,112 @@ class BodyGuard:
             x = np.array(command)
             x[self._legs] = last[self._legs]
             x[self._slave] = last[self._slave]
-            t = self.body.transforms(x[None])
+            g.pose(x)
             reason = "feet"
         # The common case in one posture: when the end of the step keeps its margins with
         # room for the way there (a margin changes at most as fast as the points move, so
         # along the way it stays above (start + end - path length) / 2), no sampling.
         com0, static0, clear0 = self._last
-        com1 = self._com_in_sole(t)
-        static1 = self.polygon.margin(com1[:, :2])
-        segments = self.body.capsule_segments(t)
-        clear1 = self.body.clearances(t, segments)
+        rl, pl, _, _ = g.soles()
+        com1 = rl.T @ (g.com() - pl)
+        c1 = com1.tolist()
+        static1 = self.polygon.margin_of(c1[0], c1[1])
+        clear1 = g.clearances()
         cfg = self.config
-        zmp1 = self._zmp_margin(com1)
-        moved_com = _PATH_FACTOR * float(np.hypot(*(com1[0, :2] - com0[:2])))
-        points = self.body.shape_points(t, segments)[0]
-        moved = _PATH_FACTOR * self.body.pair_motion(points, self._last_points)
+        zmp1 = self._zmp_margin_of(c1)
+        moved_com = _PATH_FACTOR * math.hypot(c1[0] - com0[0], c1[1] - com0[1])
+        points = g.points()
+        moved = _PATH_FACTOR * g.pair_motion(points, self._last_points)
         if (
-            static0 + static1[0] - moved_com >= 2 * cfg.com_margin
-            and np.all(clear0 + clear1[0] - moved >= 2 * cfg.collision_margin)
-            and zmp1[0] >= cfg.zmp_margin
+            static0 + static1 - moved_com >= 2 * cfg.com_margin
+            and zmp1 >= cfg.zmp_margin
+            and ((clear0 + clear1 - moved).min() >= 2 * cfg.collision_margin)
         ):
-            return self._commit(x, reason, 1.0, com1[0], static1[0], zmp1[0], clear1[0], points)
-        return self._sampled(x, last, reason)
+            return self._commit(x, reason, 1.0, com1, static1, zmp1, clear1, points)
+        return self._sampled(x, last, reason, com1, static1, clear1, points, moved)
 
     def _zmp_margin(self, com: np.ndarray) -> np.ndarray:
         """Cart-table ZMP margins [m] of commands with centres of mass ``com`` ``(K, 3)``:
         the least over this tick and the ``2 * zmp_baseline - 1`` ticks after it if the
         robot then held this command (an arrival, a stale target, an e-stop: a stop must
         stay inside too, so a motion is slowed before it is too fast to stop)."""
-        b = self.config.zmp_baseline
-        hist = self._history  # (2b, 3), oldest first: hist[-i] is the command i ticks ago
-        j = np.arange(2 * b)
-        # The samples b and 2b ticks before tick k + j: history, or this command once held.
-        middle = np.where((j < b)[:, None], hist[np.minimum(j - b, -1)], np.nan)
-        early = hist[j - 2 * b]
-        middle = np.where(np.isnan(middle)[None], com[:, None], middle[None])  # (K, 2b, 3)
-        accel = (com[:, None] - 2.0 * middle + early[None]) / (b * self.period) ** 2
-        zmp = com[:, None, :2] - (com[:, None, 2:3] / GRAVITY) * accel[..., :2]
+        terms = np.array(self._zmp_terms())  # (2b, 3): sign, kx, ky
+        scale = com[:, None, 2:3] * self._zmp_gain  # c_z / (g (b T)^2)
+        c_xy = com[:, None, :2]
+        zmp = c_xy - scale * (terms[:, :1] * c_xy + terms[:, 1:])
         return self.polygon.margin(zmp).min(axis=-1)
 
-    def _sampled(self, x: np.ndarray, last: np.ndarray, reason: str | None) -> GuardVerdict:
-        """Stages 2 and 3 on ``fractions`` samples of the step (one batched call)."""
+    def _zmp_margin_of(self, com: list[float]) -> float:
+        """:meth:`_zmp_margin` of one centre of mass ``[x, y, z]`` [m], in plain floats."""
+        cx, cy, cz = com
+        scale = cz * self._zmp_gain
+        zmp = [
+            (cx - scale * (sign * cx + kx), cy - scale * (sign * cy + ky))
+            for sign, kx, ky in self._zmp_terms()
+        ]
+        return min([nx * x + ny * y - c for x, y in zmp for nx, ny, c in self.polygon.edges])
+
+    def _zmp_terms(self) -> list[tuple[float, float, float]]:
+        """The ZMP's history terms ``(sign, kx, ky)`` per tick j ahead, made once per
+        history: with c this command's centre of mass and h the history (oldest first),
+        the acceleration at tick k + j is (c - 2 h[b + j] + h[j]) / (b T)^2 for j < b,
+        then (c - 2 c + h[j]) / (b T)^2: a sign on c and a constant."""
+        hist = self._history
+        if self._zmp_of is not hist:
+            b = self.config.zmp_baseline
+            h = hist.tolist()
+            self._zmp_list = [
+                (1.0, h[j][0] - 2.0 * h[b + j][0], h[j][1] - 2.0 * h[b + j][1])
+                if j < b
+                else (-1.0, h[j][0], h[j][1])
+                for j in range(2 * b)
+            ]
+            self._zmp_of = hist
+        return self._zmp_list
+
+    def _sampled(self, x, last, reason, com1, static1, clear1, points1, moved) -> GuardVerdict:
+        """Stages 2 and 3 on the step's samples: their kinematics in one batched call;
+        each sample's pair distances measured only where the bound from the step's ends
+        (``clear0 - s * moved`` and ``clear1 - (1 - s) * moved``) does not already keep
+        the margin, in order, up to the first sample that fails."""
         cfg = self.config
+        g = self.geometry
         s = self._fractions
+        n = len(s)
         candidates = last + s[:, None] * (x - last)
-        t = self.body.transforms(candidates)
-        com = self._com_in_sole(t)  # (K, 3)
+        com_t, rl, pl = g.batch(candidates)
+        com = (np.swapaxes(rl, -1, -2) @ (com_t - pl)[..., None])[..., 0]  # (K, 3) sole frame
         static = self.polygon.margin(com[:, :2])
-        segments = self.body.capsule_segments(t)
-        clear = self.body.clearances(t, segments)  # (K, P)
         tol = 1e-9
         ok_static = static >= min(cfg.com_margin, float(static[0])) - tol
-        ok_clear = np.all(clear >= np.minimum(cfg.collision_margin, clear[0]) - tol, axis=1)
-        bad = np.flatnonzero(~(ok_static & ok_clear))
-        top = len(s) - 1 if len(bad) == 0 else max(int(bad[0]) - 1, 0)
-        if top < len(s) - 1:
+        bad_static = np.flatnonzero(~ok_static)
+        first_bad = int(bad_static[0]) if len(bad_static) else n
+        clear0 = self._last[2]
+        floor = np.minimum(cfg.collision_margin, clear0) - tol
+        bad_clear = n
+        if not np.all(clear1 >= floor):
+            bad_clear = n - 1
+        # Along the step a pair stays above max(clear0 - s m, clear1 - (1 - s) m), at
+        # least (clear0 + clear1 - m) / 2: only pairs below the floor by that bound are
+        # bounded per sample, and measured where the bound does not keep the floor.
+        near = np.flatnonzero(clear0 + clear1 - moved < 2.0 * (floor + _BOUND_SLACK))
+        if len(near):
+            m_near, f_near = moved[near], floor[near] + _BOUND_SLACK
+            lower = np.maximum(
+                clear0[near] - s[:, None] * m_near, clear1[near] - (1.0 - s[:, None]) * m_near
+            )
+            unsure = (lower < f_near).tolist()
+            f_list, near_list = floor[near].tolist(), near.tolist()
+            for i in range(1, min(first_bad, bad_clear, n - 1)):
+                row = unsure[i]
+                if any(
+                    row[j] and g.batch_distance(i, p) < f_list[j] for j, p in enumerate(near_list)
+                ):
+                    bad_clear = i
+                    break
+        first_bad = min(first_bad, bad_clear)
+        top = n - 1 if first_bad == n else max(first_bad - 1, 0)
+        if top < n - 1:
             reason = "balance_static" if not ok_static[top + 1] else "self_collision"
         zmp = self._zmp_margin(com[: top + 1])
         good = np.flatnonzero(zmp >= cfg.zmp_margin)
@@ -483,31 +642,28 @@ class BodyGuard:
         else:
             # No share of the step keeps it: the step is at most halved (stopping outright
             # is the hardest deceleration of all), where the ZMP has the most room.
-            floor = min(top, int(np.searchsorted(s, 0.5)))
-            chosen = floor + int(np.argmax(zmp[floor:]))
+            floor_share = min(top, int(np.searchsorted(s, 0.5)))
+            chosen = floor_share + int(np.argmax(zmp[floor_share:]))
         if chosen < top:
             reason = "balance_dynamic"
-        out = np.array(x if chosen == len(s) - 1 else candidates[chosen])
+        if chosen == n - 1:
+            out, clear, points = np.array(x), clear1, points1
+        else:
+            out = np.array(candidates[chosen])
+            g.pose(out)
+            clear, points = g.clearances(), g.points()
         # The hands carry no shape and no mass of their own: never slowed (a start posture
         # with a hand on its stop still enters the hand margin in one step).
         out[self._hands] = x[self._hands]
-        points = self.body.shape_points(t[chosen : chosen + 1], segments[chosen : chosen + 1])[0]
         return self._commit(
-            out,
-            reason,
-            float(s[chosen]),
-            com[chosen],
-            static[chosen],
-            zmp[chosen],
-            clear[chosen],
-            points,
+            out, reason, float(s[chosen]), com[chosen], static[chosen], zmp[chosen], clear, points
         )
 
     def _commit(self, x, reason, fraction, com, static, zmp, clear, points) -> GuardVerdict:
         out = np.array(x)
         out[self._slave] = out[self._master]
         self._undo = (self._history, self._last, self._last_points)
-        self._history = np.vstack([self._history[1:], com[None]])
+        self._history = np.concatenate((self._history[1:], com[None]))
         self._last = (com, float(static), clear)
         self._last_points = points
         v = GuardVerdict(out, reason, fraction, float(static), float(zmp), float(clear.min()))
