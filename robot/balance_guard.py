@@ -410,6 +410,30 @@ class BodyGuard:
         """``(K, 6)`` relative-sole error of postures ``(K, 26)`` (m; rotation x 0.05 m)."""
         return self.keeper.error(q)
 
+    def _sole_jacobian(self) -> np.ndarray:
+        """``(6, 11)`` Jacobian of :meth:`_sole_error` over the leg angles at the posture
+        it was last called on (analytic, from MuJoCo's site Jacobians)."""
+        g = self.geometry
+        mix, skew, tmp = self._newton[:3]
+        rl, d, mm = self._frames
+        rl_t = rl.T
+        # d/dq of R_l^T (p_r - p_l): R_l^T (J_pr - J_pl + [d]x J_rl); of the rotation
+        # error 0.5 vee(M - M^T), M = A^T R_l^T R_r: 0.5 (tr(M) I - M) A^T R_l^T
+        # (J_rr - J_rl). Both as one (6, 12) map of the four stacked site Jacobians.
+        dx, dy, dz = d.tolist()
+        skew[0, 1], skew[0, 2], skew[1, 2] = -dz, dy, -dx
+        skew[1, 0], skew[2, 0], skew[2, 1] = dz, -dy, dx
+        np.negative(rl_t, out=mix[:3, 0:3])
+        np.matmul(rl_t, skew, out=mix[:3, 3:6])
+        mix[:3, 6:9] = rl_t
+        np.negative(self._m, out=tmp)
+        tmp.flat[::4] += mm[0] + mm[4] + mm[8]
+        tmp *= 0.5 * _ROTATION_LENGTH
+        np.matmul(tmp, self._ref_rot_t @ rl_t, out=mix[3:, 9:12])
+        np.negative(mix[3:, 9:12], out=mix[3:, 3:6])
+        jac = mix @ (g.sole_jacobians() @ self._select)  # (6, 11)
+        return jac
+
     def _project_legs(self, q: np.ndarray, steps: int) -> np.ndarray:
         """``q`` with its 11 leg angles moved onto the reference sole placement: damped
         Newton steps (least change in joint space) on MuJoCo's analytic sole Jacobians,
@@ -417,29 +441,13 @@ class BodyGuard:
         q = np.array(q, dtype=float)
         g = self.geometry
         legs, stop = self._legs, 0.1 * self.config.sole_tolerance
-        mix, skew, tmp, gram, sol, step = self._newton
+        gram, sol, step = self._newton[3:]
         for _ in range(steps):
             g.pose(q)
             e = self._sole_error()
             if max(map(abs, e)) < stop:
                 break
-            rl, d, mm = self._frames
-            rl_t = rl.T
-            # d/dq of R_l^T (p_r - p_l): R_l^T (J_pr - J_pl + [d]x J_rl); of the rotation
-            # error 0.5 vee(M - M^T), M = A^T R_l^T R_r: 0.5 (tr(M) I - M) A^T R_l^T
-            # (J_rr - J_rl). Both as one (6, 12) map of the four stacked site Jacobians.
-            dx, dy, dz = d.tolist()
-            skew[0, 1], skew[0, 2], skew[1, 2] = -dz, dy, -dx
-            skew[1, 0], skew[2, 0], skew[2, 1] = dz, -dy, dx
-            np.negative(rl_t, out=mix[:3, 0:3])
-            np.matmul(rl_t, skew, out=mix[:3, 3:6])
-            mix[:3, 6:9] = rl_t
-            np.negative(self._m, out=tmp)
-            tmp.flat[::4] += mm[0] + mm[4] + mm[8]
-            tmp *= 0.5 * _ROTATION_LENGTH
-            np.matmul(tmp, self._ref_rot_t @ rl_t, out=mix[3:, 9:12])
-            np.negative(mix[3:, 9:12], out=mix[3:, 3:6])
-            jac = mix @ (g.sole_jacobians() @ self._select)  # (6, 11)
+            jac = self._sole_jacobian()
             np.matmul(jac, jac.T, out=gram)
             gram.flat[::7] += _DAMPING**2
             mujoco.mju_cholFactor(gram, 0.0)
@@ -544,20 +552,22 @@ class BodyGuard:
         moved_com = _PATH_FACTOR * math.hypot(c1[0] - com0[0], c1[1] - com0[1])
         points = g.points()
         moved = _PATH_FACTOR * g.pair_motion(points, self._last_points)
+        room = clear0 + clear1 - moved
         if (
             static0 + static1 - moved_com >= 2 * cfg.com_margin
             and zmp1 >= cfg.zmp_margin
-            and ((clear0 + clear1 - moved).min() >= 2 * cfg.collision_margin)
+            and room.min() >= 2 * cfg.collision_margin
         ):
             return self._commit(x, reason, 1.0, com1, static1, zmp1, clear1, points)
-        return self._sampled(x, last, reason, com1, static1, clear1, points, moved)
+        return self._sampled(x, last, reason, clear1, points, moved, room)
 
     def _zmp_margin(self, com: np.ndarray) -> np.ndarray:
         """Cart-table ZMP margins [m] of commands with centres of mass ``com`` ``(K, 3)``:
         the least over this tick and the ``2 * zmp_baseline - 1`` ticks after it if the
         robot then held this command (an arrival, a stale target, an e-stop: a stop must
         stay inside too, so a motion is slowed before it is too fast to stop)."""
-        terms = np.array(self._zmp_terms())  # (2b, 3): sign, kx, ky
+        self._zmp_terms()
+        terms = self._zmp_array  # (2b, 3): sign, kx, ky
         scale = com[:, None, 2:3] * self._zmp_gain  # c_z / (g (b T)^2)
         c_xy = com[:, None, :2]
         zmp = c_xy - scale * (terms[:, :1] * c_xy + terms[:, 1:])
@@ -588,10 +598,11 @@ class BodyGuard:
                 else (-1.0, h[j][0], h[j][1])
                 for j in range(2 * b)
             ]
+            self._zmp_array = np.array(self._zmp_list)
             self._zmp_of = hist
         return self._zmp_list
 
-    def _sampled(self, x, last, reason, com1, static1, clear1, points1, moved) -> GuardVerdict:
+    def _sampled(self, x, last, reason, clear1, points1, moved, room) -> GuardVerdict:
         """Stages 2 and 3 on the step's samples: their kinematics in one batched call;
         each sample's pair distances measured only where the bound from the step's ends
         (``clear0 - s * moved`` and ``clear1 - (1 - s) * moved``) does not already keep
@@ -616,7 +627,7 @@ class BodyGuard:
         # Along the step a pair stays above max(clear0 - s m, clear1 - (1 - s) m), at
         # least (clear0 + clear1 - m) / 2: only pairs below the floor by that bound are
         # bounded per sample, and measured where the bound does not keep the floor.
-        near = np.flatnonzero(clear0 + clear1 - moved < 2.0 * (floor + _BOUND_SLACK))
+        near = np.flatnonzero(room < 2.0 * (floor + _BOUND_SLACK))
         if len(near):
             m_near, f_near = moved[near], floor[near] + _BOUND_SLACK
             lower = np.maximum(
