@@ -8,12 +8,13 @@ holds: it only ever moves a command back toward the last one, or holds the legs)
    request whose legs would move one sole relative to the other is corrected: its 11 leg
    angles (``LHipYawPitch`` drives both hips: one motor) are projected onto the postures
    that keep the start's left-to-right sole transform (damped Newton steps on the
-   relative transform's error, minimum change in joint space), then the leg step is
-   scaled as a whole into the velocity window so the limits do not bend it off that set
-   joint by joint (:attr:`~nao_duet.robot.safety.ClampReason.FEET`). After the limits, a
-   command whose soles still moved beyond ``sole_tolerance`` keeps the last command's legs.
+   relative transform's error on its analytic Jacobian, minimum change in joint space),
+   then the leg step is scaled as a whole into the velocity window so the limits do not
+   bend it off that set joint by joint (:attr:`~nao_duet.robot.safety.ClampReason.FEET`).
+   After the limits, a command whose soles still moved beyond ``sole_tolerance`` keeps
+   the last command's legs.
 2. **Along the way** (after the limits): the step from the last command to the command is
-   sampled (shares 0, 1/64, 1/32, 1/16, 1/8, ..., 1), all in one batched forward-kinematics
+   sampled (shares 0, 1/64, 1/32, 1/16, 1/8, ..., 1), their kinematics in one batched
    call, and cut before the first sample where
    - the **centre of mass** has less than ``com_margin`` to the support polygon's edge
      (:attr:`~nao_duet.robot.safety.ClampReason.BALANCE_STATIC`), or
@@ -22,7 +23,8 @@ holds: it only ever moves a command back toward the last one, or holds the legs)
      (:attr:`~nao_duet.robot.safety.ClampReason.SELF_COLLISION`);
    a start posture already inside a margin may move only where that does not get worse.
    When the end of the step keeps its margins with room for the way there (a margin
-   changes at most as fast as the points move), the step is not sampled.
+   changes at most as fast as the points move), the step is not sampled; when it is, a
+   pair is measured at a sample only where that bound does not keep its margin.
 3. **Zero-moment point** (cart-table model): among the remaining samples the largest whose
    ZMP, ``p = c - (c_z / g) * c''`` from the centre of mass ``c`` of this command and of
    the commands sent ``zmp_baseline`` and ``2 * zmp_baseline`` ticks before (all in the
@@ -31,6 +33,10 @@ holds: it only ever moves a command back toward the last one, or holds the legs)
    must stay inside too: a motion is slowed before it is too fast to stop); where none
    does, the one with the most room, never less than half the step. A fast move is so
    spread over more ticks (:attr:`~nao_duet.robot.safety.ClampReason.BALANCE_DYNAMIC`).
+
+The geometry (kinematics, centre of mass, sole frames and Jacobians, pair distances) runs
+in MuJoCo (:mod:`nao_duet.robot.body_mujoco`) on the same shapes as the numpy
+:class:`~nao_duet.robot.body.BodyModel`, whose :class:`SoleKeeper` the retargeter uses.
 
 The support polygon is the convex hull of both soles' FSR points (the package's foot
 outline), which lie 10 to 25 mm inside NAO's sole edges: a margin here is a larger margin
@@ -196,7 +202,8 @@ class GuardVerdict:
             ``"self_collision"`` or ``None`` (unchanged).
         fraction: the share of the step from the last command that was kept.
         com_margin: of the command [m]; ``zmp_margin``: its ZMP's [m];
-        clearance: the smallest capsule-pair surface distance [m].
+        clearance: the smallest capsule-pair surface distance [m] (at most
+            ``collision_margin`` + 0.05 m: pairs farther apart read as that).
     """
 
     command: np.ndarray
