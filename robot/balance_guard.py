@@ -441,17 +441,23 @@ class BodyGuard:
         jac = mix @ (g.sole_jacobians() @ self._select)  # (6, 11)
         return jac
 
-    def _project_legs(self, q: np.ndarray, steps: int) -> np.ndarray:
+    def _project_legs(
+        self, q: np.ndarray, steps: int, error: list[float] | None = None
+    ) -> np.ndarray:
         """``q`` with its 11 leg angles moved onto the reference sole placement: damped
         Newton steps (least change in joint space) on MuJoCo's analytic sole Jacobians,
-        until the error is below a tenth of ``sole_tolerance`` [m]."""
+        until the error is below a tenth of ``sole_tolerance`` [m]. ``error``: the
+        :meth:`_sole_error` of ``q``, the geometry posed at ``q`` (saves a pose)."""
         q = np.array(q, dtype=float)
         g = self.geometry
         legs, stop = self._legs, 0.1 * self.config.sole_tolerance
         gram, sol, step = self._newton[3:]
-        for _ in range(steps):
-            g.pose(q)
-            e = self._sole_error()
+        for k in range(steps):
+            if k or error is None:
+                g.pose(q)
+                e = self._sole_error()
+            else:
+                e = error
             if max(map(abs, e)) < stop:
                 break
             jac = self._sole_jacobian()
@@ -494,8 +500,9 @@ class BodyGuard:
             return x
         self.geometry.pose(x)
         posed = True
-        if not self._feet_ok_one(self._sole_error()):
-            x = self._project_legs(x, _NEWTON_STEPS)
+        error = self._sole_error()
+        if not self._feet_ok_one(error):
+            x = self._project_legs(x, _NEWTON_STEPS, error)
             posed = False
         try:
             dt = float(elapsed)
@@ -553,20 +560,17 @@ class BodyGuard:
         com1 = rl.T @ (g.com() - pl)
         c1 = com1.tolist()
         static1 = self.polygon.margin_of(c1[0], c1[1])
-        clear1 = g.clearances()
         cfg = self.config
         zmp1 = self._zmp_margin_of(c1)
         moved_com = _PATH_FACTOR * math.hypot(c1[0] - com0[0], c1[1] - com0[1])
         points = g.points()
         moved = _PATH_FACTOR * g.pair_motion(points, self._last_points)
-        room = clear0 + clear1 - moved
-        if (
-            static0 + static1 - moved_com >= 2 * cfg.com_margin
-            and zmp1 >= cfg.zmp_margin
-            and room.min() >= 2 * cfg.collision_margin
-        ):
+        if static0 + static1 - moved_com < 2 * cfg.com_margin or zmp1 < cfg.zmp_margin:
+            return self._sampled(x, last, reason, None, points, moved)  # its distances later
+        clear1 = g.clearances()
+        if (clear0 + clear1 - moved).min() >= 2 * cfg.collision_margin:
             return self._commit(x, reason, 1.0, com1, static1, zmp1, clear1, points)
-        return self._sampled(x, last, reason, clear1, points, moved, room)
+        return self._sampled(x, last, reason, clear1, points, moved)
 
     def _zmp_margin(self, com: np.ndarray) -> np.ndarray:
         """Cart-table ZMP margins [m] of commands with centres of mass ``com`` ``(K, 3)``:
@@ -609,11 +613,13 @@ class BodyGuard:
             self._zmp_of = hist
         return self._zmp_list
 
-    def _sampled(self, x, last, reason, clear1, points1, moved, room) -> GuardVerdict:
-        """Stages 2 and 3 on the step's samples: their kinematics in one batched call;
-        each sample's pair distances measured only where the bound from the step's ends
-        (``clear0 - s * moved`` and ``clear1 - (1 - s) * moved``) does not already keep
-        the margin, in order, up to the first sample that fails."""
+    def _sampled(self, x, last, reason, clear1, points1, moved) -> GuardVerdict:
+        """Stages 2 and 3 on the step's samples: their kinematics in one batched call,
+        the centre of mass and ZMP at every sample; pair distances only at the samples
+        that can decide (up to one past the largest share whose ZMP keeps its margin, up
+        to the first that fails), and there only where the bound from the step's ends
+        (``clear0 - s * moved``, and ``clear1 - (1 - s) * moved`` when the end was
+        measured: ``clear1`` None if not yet) does not already keep the margin."""
         cfg = self.config
         g = self.geometry
         s = self._fractions
@@ -622,27 +628,40 @@ class BodyGuard:
         com_t, rl, pl = g.batch(candidates)
         com = (np.swapaxes(rl, -1, -2) @ (com_t - pl)[..., None])[..., 0]  # (K, 3) sole frame
         static = self.polygon.margin(com[:, :2])
+        zmp = self._zmp_margin(com)
+        good = np.flatnonzero(zmp >= cfg.zmp_margin).tolist()
+        # With a largest good share G, the step is G unless a sample up to G fails, and
+        # sample G + 1 only tells whether the cut was the ZMP's: later ones cannot matter.
+        limit = n if not good or good[-1] >= n - 2 else good[-1] + 2
         tol = 1e-9
         ok_static = static >= min(cfg.com_margin, float(static[0])) - tol
-        bad_static = np.flatnonzero(~ok_static)
+        bad_static = np.flatnonzero(~ok_static[:limit])
         first_bad = int(bad_static[0]) if len(bad_static) else n
         clear0 = self._last[2]
         floor = np.minimum(cfg.collision_margin, clear0) - tol
         bad_clear = n
-        if not np.all(clear1 >= floor):
-            bad_clear = n - 1
+        if limit == n:
+            if clear1 is None:
+                clear1 = g.clearances()  # the geometry still holds the command
+            if not np.all(clear1 >= floor):
+                bad_clear = n - 1
         # Along the step a pair stays above max(clear0 - s m, clear1 - (1 - s) m), at
-        # least (clear0 + clear1 - m) / 2: only pairs below the floor by that bound are
-        # bounded per sample, and measured where the bound does not keep the floor.
-        near = np.flatnonzero(room < 2.0 * (floor + _BOUND_SLACK))
+        # least (clear0 + clear1 - m) / 2 (or clear0 - m, the end not measured): only
+        # pairs below the floor by that bound are bounded per sample, and measured where
+        # the bound does not keep the floor.
+        slack_floor = floor + _BOUND_SLACK
+        if clear1 is None:
+            near = np.flatnonzero(clear0 - moved < slack_floor)
+        else:
+            near = np.flatnonzero(clear0 + clear1 - moved < 2.0 * slack_floor)
         if len(near):
-            m_near, f_near = moved[near], floor[near] + _BOUND_SLACK
-            lower = np.maximum(
-                clear0[near] - s[:, None] * m_near, clear1[near] - (1.0 - s[:, None]) * m_near
-            )
-            unsure = (lower < f_near).tolist()
+            m_near = moved[near]
+            lower = clear0[near] - s[:, None] * m_near
+            if clear1 is not None:
+                lower = np.maximum(lower, clear1[near] - (1.0 - s[:, None]) * m_near)
+            unsure = (lower < slack_floor[near]).tolist()
             f_list, near_list = floor[near].tolist(), near.tolist()
-            for i in range(1, min(first_bad, bad_clear, n - 1)):
+            for i in range(1, min(first_bad, bad_clear, n - 1, limit)):
                 row = unsure[i]
                 if any(
                     row[j] and g.batch_distance(i, p) < f_list[j] for j, p in enumerate(near_list)
@@ -650,18 +669,20 @@ class BodyGuard:
                     bad_clear = i
                     break
         first_bad = min(first_bad, bad_clear)
-        top = n - 1 if first_bad == n else max(first_bad - 1, 0)
+        if first_bad >= limit:
+            top = n - 1 if limit == n else limit - 1  # limit < n: the true top is at least this
+        else:
+            top = max(first_bad - 1, 0)
         if top < n - 1:
             reason = "balance_static" if not ok_static[top + 1] else "self_collision"
-        zmp = self._zmp_margin(com[: top + 1])
-        good = np.flatnonzero(zmp >= cfg.zmp_margin)
-        if len(good):
-            chosen = int(good[-1])
+        good = [k for k in good if k <= top]
+        if good:
+            chosen = good[-1]
         else:
             # No share of the step keeps it: the step is at most halved (stopping outright
             # is the hardest deceleration of all), where the ZMP has the most room.
             floor_share = min(top, int(np.searchsorted(s, 0.5)))
-            chosen = floor_share + int(np.argmax(zmp[floor_share:]))
+            chosen = floor_share + int(np.argmax(zmp[floor_share : top + 1]))
         if chosen < top:
             reason = "balance_dynamic"
         if chosen == n - 1:
