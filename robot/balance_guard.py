@@ -356,6 +356,7 @@ class BodyGuard:
         self._ref_rot = rl.T @ rr
         self._ref_pos = rl.T @ (pr - pl)
         self._ref_rot_t = self._ref_rot.T.copy()
+        self._half_ref_rot_t = 0.5 * _ROTATION_LENGTH * self._ref_rot_t
         self._ref_pos_list = self._ref_pos.tolist()
         # The polygon in the left sole's frame: both outlines, the right one placed by the
         # reference transform (the feet keep it, so the polygon is fixed).
@@ -433,10 +434,8 @@ class BodyGuard:
         np.negative(rl_t, out=mix[:3, 0:3])
         np.matmul(rl_t, skew, out=mix[:3, 3:6])
         mix[:3, 6:9] = rl_t
-        np.negative(self._m, out=tmp)
-        tmp.flat[::4] += mm[0] + mm[4] + mm[8]
-        tmp *= 0.5 * _ROTATION_LENGTH
-        np.matmul(tmp, self._ref_rot_t @ rl_t, out=mix[3:, 9:12])
+        np.subtract(_EYE3 * (mm[0] + mm[4] + mm[8]), self._m, out=tmp)
+        np.matmul(tmp, self._half_ref_rot_t @ rl_t, out=mix[3:, 9:12])
         np.negative(mix[3:, 9:12], out=mix[3:, 3:6])
         jac = mix @ (g.sole_jacobians() @ self._select)  # (6, 11)
         return jac

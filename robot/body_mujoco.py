@@ -74,7 +74,14 @@ class MjBody:
         self._weight = m.body_mass / m.body_mass.sum()  # world body 0 has no mass
         self._nbody = m.nbody - 1  # per copy, the world body left out
         self._sites = [m.site(s).id for s in SOLES]
-        self._batch_sites = self._sites[0] + m.nsite * np.arange(self.copies)  # left soles
+        self._qpos = self.data.qpos
+        xm, xp = self.data.site_xmat, self.data.site_xpos
+        left, right = self._sites
+        self._sole_views = (xm[left].reshape(3, 3), xp[left], xm[right].reshape(3, 3), xp[right])
+        bd = self.batch_data
+        self._batch_xmat = bd.site_xmat.reshape(self.copies, m.nsite, 9)[:, left].reshape(-1, 3, 3)
+        self._batch_xpos = bd.site_xpos.reshape(self.copies, m.nsite, 3)[:, left]
+        self._batch_qpos = bd.qpos
         gid = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): g for g in range(m.ngeom)}
         self._pair_geoms = np.array([(gid[a], gid[b]) for a, b in body.pair_names])
         self._pair_of = np.full((m.ngeom, m.ngeom), len(body.pair_names))  # last: none
@@ -103,7 +110,7 @@ class MjBody:
 
     def pose(self, q: np.ndarray) -> None:
         """Place the model at finite joint vector ``q`` ``(26,)`` [rad] (table order)."""
-        self.data.qpos[:] = q[self._qidx]
+        np.take(q, self._qidx, out=self._qpos)
         mujoco.mj_kinematics(self.model, self.data)
 
     def com(self) -> np.ndarray:
@@ -111,10 +118,9 @@ class MjBody:
         return self._weight @ self.data.xipos
 
     def soles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Left sole rotation ``(3, 3)`` and position [m], then the right one's."""
-        xm, xp = self.data.site_xmat, self.data.site_xpos
-        left, right = self._sites
-        return xm[left].reshape(3, 3), xp[left], xm[right].reshape(3, 3), xp[right]
+        """Left sole rotation ``(3, 3)`` and position [m], then the right one's (views of
+        the posed model: the next :meth:`pose` changes them)."""
+        return self._sole_views
 
     def clearances(self) -> np.ndarray:
         """Surface distance [m] of every checked pair ``(P,)`` (negative: penetration
@@ -170,12 +176,11 @@ class MjBody:
         stays posed at ``q[k]`` for :meth:`batch_distance`."""
         k = len(q)
         d = self.batch_data
-        d.qpos[: k * self.nq] = q[:, self._qidx].ravel()
+        self._batch_qpos[: k * self.nq] = q[:, self._qidx].ravel()
         mujoco.mj_kinematics(self.batch_model, d)
         xipos = d.xipos[1 : 1 + k * self._nbody].reshape(k, self._nbody, 3)
         com = self._weight[1:] @ xipos
-        left = self._batch_sites[:k]
-        return com, d.site_xmat[left].reshape(k, 3, 3), d.site_xpos[left]
+        return com, self._batch_xmat[:k], self._batch_xpos[:k]
 
     def batch_distance(self, copy: int, pair: int) -> float:
         """Surface distance [m] of ``pair`` in batch copy ``copy`` (capped at :attr:`report`)."""
