@@ -192,7 +192,7 @@ class StreamerSection:
         0.025, "balance stage: CoM kept this far inside the FSR polygon [m]", ge=0.0, le=0.05
     )
     zmp_margin_m: float = _key(
-        0.025,
+        0.035,
         "balance stage: ZMP estimate kept this far inside the FSR polygon [m]",
         ge=0.0,
         le=0.05,

@@ -103,7 +103,7 @@ class GuardConfig:
     """
 
     com_margin: float = 0.025
-    zmp_margin: float = 0.025
+    zmp_margin: float = 0.035
     zmp_baseline: int = 3
     collision_margin: float = 0.010
     sole_tolerance: float = 0.0005

@@ -211,8 +211,9 @@ def test_a_posture_that_would_topple_is_stopped_at_the_margin():
     assert min(margins) >= GUARD.com_margin - 1e-6
     reasons = _reasons(results)
     assert reasons.get("balance_static", 0) + reasons.get("balance_dynamic", 0) > 0
-    # Stopped where the margin is, not frozen at the start: it leaned as far as allowed.
-    assert sole_state(results[-1].command)[1] < GUARD.com_margin + 0.01
+    # Stopped where the margin is, not frozen at the start: it leaned as far as allowed (a
+    # held posture's ZMP is its centre of mass, so the larger margin is the one that binds).
+    assert sole_state(results[-1].command)[1] < max(GUARD.com_margin, GUARD.zmp_margin) + 0.01
 
 
 def test_a_fast_arm_swing_is_slowed_to_keep_the_zmp_inside():
@@ -223,9 +224,9 @@ def test_a_fast_arm_swing_is_slowed_to_keep_the_zmp_inside():
     for side in "LR":
         down[NAO_V6.index(f"{side}ShoulderPitch")] = 1.7
     f = SafetyFilter(up, PERIOD, guard=GuardConfig())
-    slowed = _stream(f, [down], ticks_each=120)
+    slowed = _stream(f, [down], ticks_each=300)  # 194 ticks at the 35 mm margin, 96 at 25
     free = SafetyFilter(up, PERIOD)
-    fast = _stream(free, [down], ticks_each=120)
+    fast = _stream(free, [down], ticks_each=300)
     assert _reasons(slowed).get("balance_dynamic", 0) > 0
 
     def worst_zmp(results) -> float:
