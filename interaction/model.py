@@ -82,6 +82,10 @@ RIDGE_PENALTIES = ("grouped", "gcv")
 VALIDATION_SPLITS = ("participants", "recordings")
 """What the validation split holds out: whole participants, or whole recordings."""
 
+BLEND_VAL_FRACTION: float = 0.15
+"""Least share of the recordings a trainbr blend holds out to choose its net's share
+(trainbr itself never stops on them, so ``val_fraction`` 0 would leave the share 1)."""
+
 BLEND_GRID = tuple(float(v) for v in np.round(np.linspace(0.0, 1.0, 21), 10))
 """Net shares tried for the ``blend`` shortcut (the linear map gets the rest)."""
 
@@ -246,7 +250,9 @@ class ModelConfig:
         variance: Fraction of variance a space keeps when its axis count is None.
         fps: Frame rate in Hz the recordings are resampled to.
         val_fraction: Share of training recordings held out for trainlm's early stopping
-            (whole recordings, so neighbouring frames do not leak into validation).
+            (whole recordings, so neighbouring frames do not leak into validation) and
+            the blend's share; a trainbr blend holds out at least
+            :data:`BLEND_VAL_FRACTION` (see ``shortcut``).
         epochs: Maximum epochs (None = the trainer's default).
         time_limit: Maximum time of the whole fit in seconds, posture spaces and the
             ridge map's cross-validation included (a trainbr net in the ``blend`` trains
@@ -269,9 +275,14 @@ class ModelConfig:
             net's output layer scaled by ``s`` plus a shortcut of ``1 - s`` times the
             ridge map refitted on all training recordings. Without validation data
             (fewer than two recordings) ``s = 1``. trainbr itself still ignores the
-            validation part (MATLAB's semantics): the share is chosen with a trainbr net
-            trained on the training part, and the net kept is then trained from the same
-            start on every recording (twice the training time).
+            validation part (MATLAB's semantics), so a trainbr blend holds out at least
+            :data:`BLEND_VAL_FRACTION` of the recordings for its share even when
+            ``val_fraction`` is 0: the share is chosen with a trainbr net trained on the
+            training part, and that net is then trained on, from where it stopped, on
+            every recording (twice the training time). Retraining from the initial
+            weights instead gave another net than the one the share was chosen for: on
+            the dry run's unseen 1.4 m punch, 0.15-0.48 of the response's amplitude over
+            six seeds against 0.14-0.23 continued.
             ``"ridge"``: a fixed linear shortcut from the scaled window to
             the scaled output, the ridge solution on all training recordings (penalty
             by ``ridge_penalty``); the net learns the residual,
@@ -1101,8 +1112,13 @@ def fit_interaction_model(
     trainer = cfg.resolved_trainer
     shortcut_kind = cfg.resolved_shortcut
     # trainbr does not use validation data (MATLAB disables it); the others stop on it.
-    # The blend's share is chosen on held-out data whatever the trainer.
-    fraction = 0.0 if trainer == "br" and shortcut_kind != "blend" else cfg.val_fraction
+    # The blend's share is chosen on held-out data whatever the trainer: a trainbr blend
+    # holds some out even at val_fraction 0 (without, its share is 1 and the answer is a
+    # bare net's, which depends on the draw of its initial weights: the dry run's unseen
+    # punch at 0.37-0.89 of the response's amplitude over six seeds).
+    fraction = cfg.val_fraction
+    if trainer == "br":
+        fraction = max(fraction, BLEND_VAL_FRACTION) if shortcut_kind == "blend" else 0.0
     # Splits and folds are drawn over the originals; a mirror goes where its original goes.
     if cfg.validation == "participants":
         train_idx, val_idx = _split_by_participant(originals, fraction, cfg.seed)
@@ -1214,10 +1230,9 @@ def fit_interaction_model(
         chooser = None
         if refit and share > 0:
             # trainbr needs no validation data: the share was chosen with a net trained
-            # on the training part; the net kept is trained the same way, from the same
-            # start, on every recording (the paper's trainbr net, then blended).
+            # on the training part; that net is trained on, from where it stopped, on
+            # every recording, so the net kept is still the one the share was chosen for.
             chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
-            set_flat_weights(net, problem.w0)
             problem = SequenceObjective(net, x, y, gram_precision=GRAM_PRECISION)
             result = _train(trainer, problem, cfg, progress, remaining())
             set_flat_weights(net, result.weights)

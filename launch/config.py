@@ -128,7 +128,11 @@ class ModelSection:
     time_limit_s: float = _key(60.0, "training time limit [s]", gt=0.0)
     epochs: int = _key(0, "maximum training epochs (0 = the trainer's default)", ge=0)
     val_fraction: float = _key(
-        0.15, "share of recordings held out for early stopping (0 = none)", ge=0.0, le=0.5
+        0.15,
+        "share of recordings held out for early stopping and the blend's share (0 = none;"
+        " a trainbr blend holds out at least 0.15)",
+        ge=0.0,
+        le=0.5,
     )
 
 

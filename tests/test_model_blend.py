@@ -11,6 +11,7 @@ from nao_duet.interaction.exceptions import InteractionError
 from nao_duet.interaction.mapping import Mapping
 from nao_duet.interaction.model import (
     BLEND_GRID,
+    BLEND_VAL_FRACTION,
     RNN_LINEAR_HISTORY,
     ModelConfig,
     _split_by_participant,
@@ -212,18 +213,29 @@ def test_bad_penalty_and_validation_settings_are_named():
         ModelConfig(validation="frames")
 
 
-def test_trainbr_blend_keeps_the_papers_net_trained_on_every_recording():
+def test_trainbr_blend_trains_on_the_net_its_share_was_chosen_for():
     kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
     blended = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=20, seed=1))
     plain = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=20, seed=1, shortcut="none"))
     share = blended.metadata["blend"]["net_share"]
     assert share > 0 and blended.metadata["blend"]["chooser"]["epochs"] == 20
+    assert blended.metadata["training"]["epochs"] == 20
     assert plain.metadata["validation_recordings"] == []
+    # The kept net went on from the chooser's weights (40 epochs in all), so it is not the
+    # plain net trained 20 epochs from the initial weights.
     mine, paper = blended.mapping.weights, plain.mapping.weights
-    for name in ("hidden.weight", "hidden.bias", "recurrent.weight"):
-        np.testing.assert_allclose(mine[name], paper[name], rtol=0, atol=1e-12)
-    for name in ("output.weight", "output.bias"):
-        np.testing.assert_allclose(mine[name], share * paper[name], rtol=0, atol=1e-12)
+    assert not np.allclose(mine["hidden.weight"], paper["hidden.weight"], atol=1e-6)
+
+
+def test_a_trainbr_blend_holds_out_recordings_for_its_share_at_val_fraction_0():
+    kicks = sparring_set("kicking", heights=(0.5, 0.7, 0.9, 1.1), speeds=(1.0, 1.25))
+    model = fit_interaction_model(kicks, ModelConfig(net="rnn", epochs=5, val_fraction=0.0))
+    held_out = model.metadata["validation_recordings"]
+    assert 1 <= len(held_out) == round(BLEND_VAL_FRACTION * len(kicks))
+    assert set(model.metadata["blend"]["validation_mse"]) == {"net", "linear", "blend"}
+    # The FNN's trainlm stops on its validation part: 0 still means none there.
+    fnn = fit_interaction_model(kicks, ModelConfig(net="fnn", epochs=5, val_fraction=0.0))
+    assert fnn.metadata["validation_recordings"] == []
 
 
 def test_a_trainbr_blend_shares_the_time_limit_between_its_two_runs():
