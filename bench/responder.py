@@ -3,9 +3,10 @@
 For SBU and K3HI punching and kicking, split as in ``bench/interaction.py`` (train on one
 split; the test split holds recordings of participants not seen in training), one FNN is
 fitted per feature kind (a few trainlm epochs: the cost does not depend on the weights).
-Every test frame is then pushed one at a time, ``time.perf_counter`` around each push,
-and per case the report gives the median and p99 in microseconds (target p99 <= 200 us)
-of:
+Every test frame is then pushed one at a time, ``time.perf_counter`` (wall) and
+``time.thread_time_ns`` (this thread's CPU time: a shared machine's other processes
+pollute the wall p99, not it) around each push, and per case the report gives the median
+and p99 of both in microseconds (target p99 <= 200 us) of:
 
 * ``angles.single_frame``: angle features (the paper's), the single-frame encode path;
 * ``angles.batch_path``: the same model through the encoders' batch methods (the
@@ -21,8 +22,11 @@ of:
   A/A check (about 1; its p99 shows the noise floor). ``to_angles_single_frame`` gives
   the ratios against ``angles.single_frame``, the paper's features, pushed in the same
   run.
+* ``rnn_positions``: the Elman net as ``nao-duet train --model rnn`` fits it (blend and
+  response layer, position features; a few trainbr epochs), the single-frame path, with
+  ratios against ``positions`` (the FNN).
 
-All five paths are pushed alternately, recording by recording (the order reversed
+All six paths are pushed alternately, recording by recording (the order reversed
 every other recording), so every path and its baseline see the same machine load.
 
 Prints one JSON document, with the load average before and after: the timings depend
@@ -53,25 +57,35 @@ from bench.interaction import DEFAULT_DATA, split  # noqa: E402
 CASES = ("sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking")
 
 
-def _push_costs(responder: Responder, actor: np.ndarray, skeleton: bool) -> list[float]:
-    """Seconds per push over one recording, from a reset responder."""
+def _push_costs(
+    responder: Responder, actor: np.ndarray, skeleton: bool
+) -> tuple[list[float], list[float]]:
+    """Wall and CPU (this thread's) seconds per push over one recording, from a reset
+    responder."""
     responder.reset()
-    costs = []
+    wall, cpu = [], []
     for frame in actor:
+        start_cpu = time.thread_time_ns()
         start = time.perf_counter()
         response = responder.push(frame)
         if skeleton:
             response.skeleton  # noqa: B018 - the lazy decode is what is measured
-        costs.append(time.perf_counter() - start)
-    return costs
+        wall.append(time.perf_counter() - start)
+        cpu.append((time.thread_time_ns() - start_cpu) * 1e-9)
+    return wall, cpu
 
 
-def _summary(costs: list[float]) -> dict[str, float]:
-    us = 1e6 * np.array(costs)
+def _summary(costs: list[float], cpu: list[float]) -> dict[str, float]:
+    """Wall-clock median/p99/max [us] and the same of this thread's CPU time: the wall
+    p99 of a shared machine holds other processes' time slices, the CPU time does not."""
+    us, cpu_us = 1e6 * np.array(costs), 1e6 * np.array(cpu)
     return {
         "median_us": float(np.median(us)),
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(us.max()),
+        "cpu_median_us": float(np.median(cpu_us)),
+        "cpu_p99_us": float(np.percentile(cpu_us, 99)),
+        "cpu_max_us": float(cpu_us.max()),
         "pushes": int(us.size),
     }
 
@@ -86,15 +100,18 @@ def _ratios(path: dict[str, float], baseline: dict[str, float]) -> dict[str, flo
 def measure(paths: dict[str, tuple[Responder, bool]], test, repeats: int) -> dict[str, dict]:
     """Per named (responder, read skeleton) path: cost summary, paths interleaved."""
     costs: dict[str, list[float]] = {name: [] for name in paths}
+    cpu: dict[str, list[float]] = {name: [] for name in paths}
     names = list(paths)
     turn = 0
     for _ in range(repeats):
         for recording in test:
             for name in names if turn % 2 == 0 else names[::-1]:
                 responder, skeleton = paths[name]
-                costs[name] += _push_costs(responder, recording.actor, skeleton)
+                wall, thread = _push_costs(responder, recording.actor, skeleton)
+                costs[name] += wall
+                cpu[name] += thread
             turn += 1
-    return {name: _summary(values) for name, values in costs.items()}
+    return {name: _summary(costs[name], cpu[name]) for name in costs}
 
 
 def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
@@ -105,6 +122,8 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
         train, replace(base, actor_features="angles", reactor_features="angles")
     )
     positions = fit_interaction_model(train, base)
+    # The Elman net as `nao-duet train --model rnn` makes it (blend, response layer).
+    elman = fit_interaction_model(train, replace(base, net="rnn"))
     timed = measure(
         {
             "single_frame": (Responder(angles), False),
@@ -112,6 +131,7 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
             "single_frame_with_skeleton": (Responder(angles), True),
             "positions": (Responder(positions), False),
             "positions_batch_path": (Responder(positions, single_frame=False), False),
+            "rnn_positions": (Responder(elman), False),
         },
         test,
         repeats,
@@ -134,6 +154,7 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
             },
             **_ratios(single, batch),
             "p99_target_met": single["p99_us"] <= 200.0,
+            "cpu_p99_target_met": single["cpu_p99_us"] <= 200.0,
         },
         "positions": {
             **position,
@@ -141,6 +162,14 @@ def run_case(data: pathlib.Path, case: str, repeats: int) -> dict:
             **_ratios(position, position_batch),
             "to_angles_single_frame": _ratios(position, single),
             "p99_target_met": position["p99_us"] <= 200.0,
+            "cpu_p99_target_met": position["cpu_p99_us"] <= 200.0,
+        },
+        "rnn_positions": {
+            **timed["rnn_positions"],
+            "baseline": "positions (the FNN, same features)",
+            **_ratios(timed["rnn_positions"], position),
+            "p99_target_met": timed["rnn_positions"]["p99_us"] <= 200.0,
+            "cpu_p99_target_met": timed["rnn_positions"]["cpu_p99_us"] <= 200.0,
         },
     }
 

@@ -68,9 +68,10 @@ from nao_duet.interaction.train_lm import EpochRecord, LmConfig, TrainResult, tr
 from nao_duet.interaction.windows import history_windows
 
 FORMAT_NAME = "nao-duet-interaction-model"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version of the model file layout; :func:`load_model` refuses anything newer (2 added
-the response layer, ``mapping.response.*``: a version-1 reader would drop it unseen)."""
+the response layer, ``mapping.response.*``: a version-1 reader would drop it unseen; 3
+its reaction delay, a sixth ``mapping.response.params`` value)."""
 
 SHORTCUTS = ("blend", "ridge", "none")
 """How the mapping net is combined with the linear (ridge) map: a blend chosen on held-out
@@ -130,6 +131,7 @@ _REAL_FIELDS = (
     "min_amplitude",
     "smoothing",
     "error_budget",
+    "reaction_delay",
 )
 _BOOL_FIELDS = ("actor_place", "mirror")
 
@@ -205,7 +207,7 @@ def paper_config(net: str, components: int = 4, **overrides: Any) -> ModelConfig
         )
     fixed = {"shortcut", "mirror", "actor_place", "trainer", "history", "hidden", "epochs"}
     fixed |= {"actor_components", "reactor_components", "linear_history", "variance"}
-    fixed |= {"min_amplitude", "smoothing", "error_budget"}
+    fixed |= {"min_amplitude", "smoothing", "error_budget", "reaction_delay"}
     changed = sorted(fixed & set(overrides))
     if changed:
         raise InteractionError(
@@ -334,6 +336,10 @@ class ModelConfig:
             smoothed: on clean synthetic punches the lag costs error). On the real
             recordings smoothing raised the speed correlation (the tracker's jitter is
             no movement of the person's).
+        reaction_delay: The response layer's template reads the attack's progress this
+            many seconds late (rounded to frames), so the movement it adds follows the
+            attacker's by a reaction time (issue 19 measured the attacker's speed, 0.2-0.4 s
+            earlier, correlating best with the defender's). 0: in step with the attack.
     """
 
     net: str = "fnn"
@@ -362,6 +368,7 @@ class ModelConfig:
     min_amplitude: float = 0.7
     smoothing: float = 0.1
     error_budget: float = 0.03
+    reaction_delay: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self._type_problems()
@@ -416,6 +423,8 @@ class ModelConfig:
             problems.append(f"min_amplitude must be in [0, 2], got {self.min_amplitude}")
         if not 0.0 <= self.error_budget <= 1.0:
             problems.append(f"error_budget must be in [0, 1], got {self.error_budget}")
+        if not 0.0 <= self.reaction_delay <= 2.0:
+            problems.append(f"reaction_delay must be in [0, 2] s, got {self.reaction_delay}")
         if not 0.0 <= self.smoothing <= 2.0:
             problems.append(f"smoothing must be in [0, 2] s, got {self.smoothing}")
         if problems:
@@ -469,6 +478,7 @@ class ModelConfig:
         # Files older than an option: not mirrored, no response layer.
         values = {"mirror": False, "min_amplitude": 0.0, "smoothing": 0.0} | dict(data)
         values.setdefault("error_budget", 0.0)
+        values.setdefault("reaction_delay", 0.0)
         if values.get("time_limit") is None:
             values["time_limit"] = math.inf
         try:
@@ -1331,6 +1341,7 @@ def _fit_response(
     validation part: gain 1, no template, the configured smoothing.
     """
     alpha = alpha_for(cfg.smoothing, cfg.fps)
+    delay = round(cfg.reaction_delay * cfg.fps)  # [frames]
     everything = range(len(actor_z))
     scale = _progress_scale([actor_z[i] for i in everything])
     record: dict[str, Any] = {}
@@ -1351,6 +1362,7 @@ def _fit_response(
             cfg.min_amplitude,
             [alpha],
             cfg.error_budget,
+            delay,
         )
         gain, template_gain, alpha = (
             choice.layer.gain,
@@ -1360,8 +1372,8 @@ def _fit_response(
         record = choice.record
     plain = [mapping.predict(actor_z[i], places[i]) for i in everything]
     residuals = [targets[i] - _smooth(plain[i], alpha) for i in everything]
-    template = fit_template(actor_z, residuals, scale)
-    layer = ResponseLayer(gain, template_gain, alpha, scale, template)
+    template = fit_template(actor_z, residuals, scale, delay=delay)
+    layer = ResponseLayer(gain, template_gain, alpha, scale, template, delay=delay)
     return layer, record | {"layer": layer.describe()}
 
 

@@ -58,8 +58,21 @@ GAINS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
 TEMPLATE_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 """Gains on the progress template tried by :func:`choose`."""
 
-PARAMS = ("gain", "template_gain", "alpha", "progress_scale", "top")
-"""The layer's scalars, in the order they are stored (``mapping.response.params``)."""
+PARAMS = ("gain", "template_gain", "alpha", "progress_scale", "top", "delay")
+"""The layer's scalars, in the order they are stored (``mapping.response.params``; files
+written before ``delay`` hold the first five, read as delay 0)."""
+
+MAX_DELAY_FRAMES = 120
+"""Longest reaction delay of the template [frames] (4 s at 30 Hz)."""
+
+
+def delayed(values: np.ndarray, frames: int) -> np.ndarray:
+    """``values`` ``frames`` steps late along time (the first value held before)."""
+    if frames <= 0:
+        return np.asarray(values)
+    values = np.asarray(values)
+    index = np.maximum(np.arange(len(values)) - frames, 0)
+    return values[index]
 
 
 def path_length(postures: np.ndarray) -> np.ndarray:
@@ -94,6 +107,9 @@ class ResponseLayer:
             units^-1), > 0.
         template: Mean residual by progress bin, (bins, reactor_dim), posture units.
         top: Progress at the far edge of the last bin, > 0.
+        delay: Reaction delay of the template [frames], 0 to :data:`MAX_DELAY_FRAMES`:
+            it reads the progress of ``delay`` frames ago, so its movement follows the
+            attacker's by that much (as a person's answer does).
     """
 
     gain: float
@@ -102,6 +118,7 @@ class ResponseLayer:
     progress_scale: float
     template: np.ndarray = field(repr=False)
     top: float = PROGRESS_TOP
+    delay: int = 0
 
     def __post_init__(self) -> None:
         t = np.array(self.template, dtype=np.float64)
@@ -114,6 +131,12 @@ class ResponseLayer:
             raise InteractionError(f"response alpha must be in [0, 1), got {self.alpha}")
         if self.progress_scale <= 0 or self.top <= 0:
             raise InteractionError("response progress_scale and top must be > 0")
+        if self.delay != int(self.delay) or not 0 <= self.delay <= MAX_DELAY_FRAMES:
+            raise InteractionError(
+                f"response delay must be a whole number of frames in [0, {MAX_DELAY_FRAMES}],"
+                f" got {self.delay}"
+            )
+        object.__setattr__(self, "delay", int(self.delay))
         t.setflags(write=False)
         object.__setattr__(self, "template", t)
 
@@ -135,7 +158,7 @@ class ResponseLayer:
         """One sequence's mapping answers (T, dim) and actor postures (T, k) -> (T, dim)."""
         out = self.gain * np.asarray(answers, dtype=np.float64)
         if self.template_gain:
-            progress = path_length(actor_postures) * self.progress_scale
+            progress = delayed(path_length(actor_postures) * self.progress_scale, self.delay)
             out = out + self.template_gain * self.template_at(progress)
         return smooth(out, self.alpha)
 
@@ -144,7 +167,7 @@ class ResponseLayer:
         return ResponseState(self)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """``{"params": (5,), "template": (bins, dim)}`` (see :data:`PARAMS`)."""
+        """``{"params": (6,), "template": (bins, dim)}`` (see :data:`PARAMS`)."""
         params = np.array([getattr(self, name) for name in PARAMS], dtype=np.float64)
         return {"params": params, "template": np.array(self.template)}
 
@@ -160,13 +183,16 @@ class ResponseLayer:
                 f"response layer needs arrays params and template, got {sorted(arrays)}"
             )
         params = np.asarray(arrays["params"], dtype=np.float64)
-        if params.shape != (len(PARAMS),):
+        if params.shape not in ((len(PARAMS),), (len(PARAMS) - 1,)):
             raise InteractionError(
                 f"response params must be {len(PARAMS)} values ({', '.join(PARAMS)}),"
                 f" got shape {params.shape}"
             )
-        values = dict(zip(PARAMS, (float(v) for v in params), strict=True))
-        return cls(template=arrays["template"], **values)
+        values = dict(zip(PARAMS, (float(v) for v in params), strict=False))
+        delay = values.pop("delay", 0.0)
+        if delay != round(delay):
+            raise InteractionError(f"response delay must be whole frames, got {delay}")
+        return cls(template=arrays["template"], delay=int(delay), **values)
 
     def describe(self) -> dict[str, Any]:
         """JSON-safe summary (for the model's metadata)."""
@@ -187,6 +213,7 @@ class ResponseState:
         self._bins = layer.template.shape[0]
         self._per_progress = self._bins / layer.top
         self._template = layer.template
+        self._delay = layer.delay
         self.reset()
 
     def reset(self) -> None:
@@ -194,6 +221,9 @@ class ResponseState:
         self._last: np.ndarray | None = None
         self._smoothed: np.ndarray | None = None
         self._travel = 0.0
+        # The path length of the last delay + 1 frames (a ring; the oldest is read).
+        self._travels = [0.0] * (self._delay + 1)
+        self._frame = 0
 
     def step(self, answer: np.ndarray, actor_posture: np.ndarray) -> np.ndarray:
         """This frame's mapping answer (dim,) and actor posture (k,) -> the answer (dim,)."""
@@ -203,7 +233,12 @@ class ResponseState:
         self._last = np.array(actor_posture)
         raw = self._gain * answer
         if self._template_gain:
-            position = self._travel * self._scale * self._per_progress - 0.5
+            ring = self._travels
+            ring[self._frame % len(ring)] = self._travel
+            self._frame += 1
+            # delay frames ago (the first frame's 0 before then)
+            travel = ring[self._frame % len(ring)] if self._frame > self._delay else 0.0
+            position = travel * self._scale * self._per_progress - 0.5
             position = min(max(position, 0.0), self._bins - 1.0)
             low = int(position)
             frac = position - low
@@ -230,6 +265,7 @@ def fit_template(
     scale: float,
     bins: int = PROGRESS_BINS,
     top: float = PROGRESS_TOP,
+    delay: int = 0,
 ) -> np.ndarray:
     """Mean residual (bins, dim) by progress bin; an empty bin takes the nearest filled one.
 
@@ -238,12 +274,13 @@ def fit_template(
         residuals: Per recording, recorded reactor posture minus the answer (T, dim).
         scale: The progress scale (:func:`progress_scale`).
         bins, top: The template's bins over progress ``[0, top]``.
+        delay: Each residual is binned by the progress of ``delay`` frames before it.
     """
     dim = residuals[0].shape[1]
     total = np.zeros((bins, dim))
     count = np.zeros(bins)
     for z, r in zip(actor_postures, residuals, strict=True):
-        progress = path_length(z) * scale
+        progress = delayed(path_length(z) * scale, delay)
         index = np.minimum((progress / top * bins).astype(int), bins - 1)
         np.add.at(total, index, r)
         np.add.at(count, index, 1.0)
@@ -284,6 +321,7 @@ def choose(
     min_amplitude: float,
     alphas: Sequence[float],
     error_budget: float,
+    delay: int = 0,
 ) -> Choice:
     """Pick the layer's gains and smoothing on held-out recordings.
 
@@ -299,6 +337,7 @@ def choose(
         alphas: Moving-average weights tried.
         error_budget: Relative error above the least any choice makes that a choice
             may cost for its movement (0.03: 3 %).
+        delay: The template's reaction delay [frames] (see :class:`ResponseLayer`).
 
     Returns:
         The layer (template fitted on ``train``) and the validation record.
@@ -306,14 +345,14 @@ def choose(
     answers, actors, truths = train
     scale = progress_scale(actors)
     v_answers, v_actors, v_truths = validation
-    v_progress = [path_length(z) * scale for z in v_actors]
+    v_progress = [delayed(path_length(z) * scale, delay) for z in v_actors]
     rows: list[tuple[dict[str, Any], ResponseLayer]] = []
     for alpha in alphas:
         smoothed = [smooth(a, alpha) for a in answers]
         template = fit_template(
-            actors, [t - s for t, s in zip(truths, smoothed, strict=True)], scale
+            actors, [t - s for t, s in zip(truths, smoothed, strict=True)], scale, delay=delay
         )
-        layer = ResponseLayer(1.0, 0.0, alpha, scale, template)
+        layer = ResponseLayer(1.0, 0.0, alpha, scale, template, delay=delay)
         # The moving average is linear: smooth each part once.
         v_smoothed = [smooth(a, alpha) for a in v_answers]
         v_shapes = [smooth(layer.template_at(p), alpha) for p in v_progress]
@@ -331,11 +370,12 @@ def choose(
                     "error": error,
                     "amplitude": amplitude,
                 }
-                rows.append((row, ResponseLayer(gain, template_gain, alpha, scale, template)))
+                layer = ResponseLayer(gain, template_gain, alpha, scale, template, delay=delay)
+                rows.append((row, layer))
     if not rows:
         raise InteractionError("response choice needs at least one smoothing to try")
     # The answer as it is (no smoothing either), for the rule below.
-    identity = ResponseLayer(1.0, 0.0, 0.0, scale, rows[0][1].template)
+    identity = ResponseLayer(1.0, 0.0, 0.0, scale, rows[0][1].template, delay=delay)
     error, amplitude = _figures(list(v_answers), v_truths, components)
     row = {"alpha": 0.0, "gain": 1.0, "template_gain": 0.0, "error": error}
     rows.append((row | {"amplitude": amplitude}, identity))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -41,6 +42,37 @@ def test_live_steps_equal_the_batch_answer_and_reset_forgets():
     state.reset()
     again = np.array([state.step(a, z) for a, z in zip(answers, actor, strict=True)])
     np.testing.assert_allclose(again, batch, atol=1e-12)
+
+
+@pytest.mark.parametrize("delay", [1, 6])
+def test_a_delayed_template_follows_the_attack_by_its_delay_live_and_in_batch(delay):
+    rng = np.random.default_rng(2)
+    prompt = _layer(rng, alpha=0.0)
+    late = replace(prompt, gain=0.0, delay=delay)
+    answers, actor = rng.normal(size=(40, 3)), np.cumsum(rng.normal(size=(40, 4)), axis=0)
+    on_time = replace(prompt, gain=0.0).apply(answers, actor)
+    out = late.apply(answers, actor)
+    # The template's movement of frame t is the undelayed one of frame t - delay.
+    np.testing.assert_allclose(out[delay:], on_time[:-delay], atol=1e-12)
+    np.testing.assert_allclose(out[:delay], np.tile(on_time[0], (delay, 1)), atol=1e-12)
+    state = late.state()
+    live = np.array([state.step(a, z) for a, z in zip(answers, actor, strict=True)])
+    np.testing.assert_allclose(live, out, atol=1e-12)
+    stored = ResponseLayer.from_arrays(late.to_arrays())
+    assert stored.delay == delay
+    # A file written before the delay holds five params: read as delay 0.
+    old = {"params": late.to_arrays()["params"][:5], "template": late.template}
+    assert ResponseLayer.from_arrays(old).delay == 0
+
+
+def test_fit_template_bins_each_residual_by_the_progress_delay_frames_before():
+    actor = [np.arange(20.0)[:, None] * np.ones((1, 2))]
+    residual = [np.arange(20.0)[:, None]]
+    scale = 1.0 / path_length(actor[0])[-1]
+    on_time = fit_template(actor, residual, scale, bins=4, top=1.0)
+    late = fit_template(actor, residual, scale, bins=4, top=1.0, delay=5)
+    # The same residuals, each binned 5 frames earlier in the attack: later on average.
+    assert np.all(late[:3, 0] > on_time[:3, 0])
 
 
 def test_progress_is_causal_and_zero_until_the_actor_moves():
@@ -104,8 +136,10 @@ def test_layer_refuses_bad_values():
         ResponseLayer(1.0, 0.0, 1.0, 1.0, np.zeros((2, 2)))
     with pytest.raises(InteractionError, match="NaN or infinite"):
         ResponseLayer(np.nan, 0.0, 0.0, 1.0, np.zeros((2, 2)))
-    with pytest.raises(InteractionError, match="params must be 5 values"):
+    with pytest.raises(InteractionError, match="params must be 6 values"):
         ResponseLayer.from_arrays({"params": np.zeros(3), "template": np.zeros((2, 2))})
+    with pytest.raises(InteractionError, match="delay must be a whole number of frames"):
+        ResponseLayer(1.0, 0.0, 0.0, 1.0, np.zeros((2, 2)), delay=-1)
     assert alpha_for(0.0, 30.0) == 0.0 and 0 < alpha_for(0.1, 30.0) < 1
 
 
