@@ -14,9 +14,9 @@ amplitude in [0.7, 1.3], MPJPE <= 1.03 x the best baseline.
 
 Candidates (``--candidates``): ``default`` (``ModelConfig()``: the FNN blend with its
 response layer), ``default_rnn``, ``least_error`` (no response layer: the blend as it
-was), ``delay_0.2`` / ``delay_0.3`` (the default with its template read 0.2 / 0.3 s late,
-``ModelConfig.reaction_delay``), ``amplitude_first`` (the response layer asked for 0.7
-whatever the error costs), ``paper_fnn`` / ``paper_rnn``
+was), ``delay_chosen`` (the default with its template's reaction delay chosen in 0-0.4 s
+with the layer's gains, ``ModelConfig.reaction_delay``), ``amplitude_first`` (the
+response layer asked for 0.7 whatever the error costs), ``paper_fnn`` / ``paper_rnn``
 (:func:`~nao_duet.interaction.model.paper_config`). Each candidate with a response
 layer is also scored without it (``<name>_without_layer``: the same fit, the mapping's
 answer as it is).
@@ -71,8 +71,7 @@ def candidates(time_limit: float, epochs: int | None) -> dict[str, ModelConfig]:
     return {
         "default": base,
         "default_rnn": replace(base, net="rnn"),
-        "delay_0.2": replace(base, reaction_delay=0.2),
-        "delay_0.3": replace(base, reaction_delay=0.3),
+        "delay_chosen": replace(base, reaction_delay=0.4),
         "least_error": replace(base, min_amplitude=0.0, smoothing=0.0),
         "amplitude_first": replace(base, error_budget=1.0),
         "paper_fnn": paper_config("fnn", time_limit=time_limit),

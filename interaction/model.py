@@ -83,6 +83,9 @@ RIDGE_PENALTIES = ("grouped", "gcv")
 VALIDATION_SPLITS = ("participants", "recordings")
 """What the validation split holds out: whole participants, or whole recordings."""
 
+REACTION_DELAY_STEP: float = 0.1
+"""Step [s] of the reaction delays the response layer's choice tries (``reaction_delay``)."""
+
 BLEND_VAL_FRACTION: float = 0.15
 """Least share of the recordings a trainbr blend holds out to choose its net's share
 (trainbr itself never stops on them, so ``val_fraction`` 0 would leave the share 1)."""
@@ -336,10 +339,12 @@ class ModelConfig:
             smoothed: on clean synthetic punches the lag costs error). On the real
             recordings smoothing raised the speed correlation (the tracker's jitter is
             no movement of the person's).
-        reaction_delay: The response layer's template reads the attack's progress this
-            many seconds late (rounded to frames), so the movement it adds follows the
-            attacker's by a reaction time (issue 19 measured the attacker's speed, 0.2-0.4 s
-            earlier, correlating best with the defender's). 0: in step with the attack.
+        reaction_delay: The longest reaction delay [s] of the response layer's template
+            (it reads the attack's progress that late, so the movement it adds follows
+            the attacker's as a person's answer does; issue 19 measured the attacker's
+            speed 0.2-0.4 s earlier correlating best with the defender's): the choice on
+            the validation part tries 0 to this in steps of :data:`REACTION_DELAY_STEP`,
+            with the gains and the smoothing. 0: in step with the attack.
     """
 
     net: str = "fnn"
@@ -1341,7 +1346,10 @@ def _fit_response(
     validation part: gain 1, no template, the configured smoothing.
     """
     alpha = alpha_for(cfg.smoothing, cfg.fps)
-    delay = round(cfg.reaction_delay * cfg.fps)  # [frames]
+    # Reaction delays tried [frames]: 0 to cfg.reaction_delay in steps of 0.1 s.
+    step = max(1, round(REACTION_DELAY_STEP * cfg.fps))
+    delays = tuple(range(0, round(cfg.reaction_delay * cfg.fps) + 1, step))
+    delay = 0
     everything = range(len(actor_z))
     scale = _progress_scale([actor_z[i] for i in everything])
     record: dict[str, Any] = {}
@@ -1362,12 +1370,13 @@ def _fit_response(
             cfg.min_amplitude,
             [alpha],
             cfg.error_budget,
-            delay,
+            delays,
         )
-        gain, template_gain, alpha = (
+        gain, template_gain, alpha, delay = (
             choice.layer.gain,
             choice.layer.template_gain,
             choice.layer.alpha,
+            choice.layer.delay,
         )
         record = choice.record
     plain = [mapping.predict(actor_z[i], places[i]) for i in everything]

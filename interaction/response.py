@@ -321,7 +321,7 @@ def choose(
     min_amplitude: float,
     alphas: Sequence[float],
     error_budget: float,
-    delay: int = 0,
+    delays: Sequence[int] = (0,),
 ) -> Choice:
     """Pick the layer's gains and smoothing on held-out recordings.
 
@@ -337,7 +337,8 @@ def choose(
         alphas: Moving-average weights tried.
         error_budget: Relative error above the least any choice makes that a choice
             may cost for its movement (0.03: 3 %).
-        delay: The template's reaction delay [frames] (see :class:`ResponseLayer`).
+        delays: The template's reaction delays tried [frames] (see
+            :class:`ResponseLayer`), chosen with the gains and the smoothing.
 
     Returns:
         The layer (template fitted on ``train``) and the validation record.
@@ -345,9 +346,10 @@ def choose(
     answers, actors, truths = train
     scale = progress_scale(actors)
     v_answers, v_actors, v_truths = validation
-    v_progress = [delayed(path_length(z) * scale, delay) for z in v_actors]
+    v_paths = [path_length(z) * scale for z in v_actors]
     rows: list[tuple[dict[str, Any], ResponseLayer]] = []
-    for alpha in alphas:
+    for delay, alpha in [(d, a) for d in delays for a in alphas]:
+        v_progress = [delayed(p, delay) for p in v_paths]
         smoothed = [smooth(a, alpha) for a in answers]
         template = fit_template(
             actors, [t - s for t, s in zip(truths, smoothed, strict=True)], scale, delay=delay
@@ -364,6 +366,7 @@ def choose(
                 ]
                 error, amplitude = _figures(outputs, v_truths, components)
                 row = {
+                    "delay": delay,
                     "alpha": alpha,
                     "gain": gain,
                     "template_gain": template_gain,
@@ -375,9 +378,9 @@ def choose(
     if not rows:
         raise InteractionError("response choice needs at least one smoothing to try")
     # The answer as it is (no smoothing either), for the rule below.
-    identity = ResponseLayer(1.0, 0.0, 0.0, scale, rows[0][1].template, delay=delay)
+    identity = ResponseLayer(1.0, 0.0, 0.0, scale, rows[0][1].template, delay=delays[0])
     error, amplitude = _figures(list(v_answers), v_truths, components)
-    row = {"alpha": 0.0, "gain": 1.0, "template_gain": 0.0, "error": error}
+    row = {"delay": delays[0], "alpha": 0.0, "gain": 1.0, "template_gain": 0.0, "error": error}
     rows.append((row | {"amplitude": amplitude}, identity))
     least = min(rows, key=lambda r: r[0]["error"])[0]
     within = [r for r in rows if r[0]["error"] <= (1.0 + error_budget) * least["error"]]

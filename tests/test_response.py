@@ -75,6 +75,27 @@ def test_fit_template_bins_each_residual_by_the_progress_delay_frames_before():
     assert np.all(late[:3, 0] > on_time[:3, 0])
 
 
+def test_choice_finds_the_reaction_delay_of_a_defender_who_answers_late():
+    # Attacks of different speeds; the defender's answer (a bump) follows the attack's
+    # progress 6 frames late, so only the delayed template times it on every speed.
+    def exchange(speed: float) -> tuple[np.ndarray, np.ndarray]:
+        frames = np.arange(60.0)
+        travel = np.clip((frames - 10) * speed, 0.0, 1.0)
+        late = travel[np.maximum(np.arange(60) - 6, 0)]
+        actor = np.stack([travel, np.zeros(60)], axis=1)
+        return actor, np.stack([np.sin(np.pi * late), np.zeros(60)], axis=1)
+
+    train = [exchange(v) for v in (0.03, 0.05, 0.08)]
+    test = [exchange(v) for v in (0.04, 0.06)]
+
+    def part(pairs):
+        return [np.zeros((60, 2)) for _ in pairs], [a for a, _ in pairs], [t for _, t in pairs]
+
+    chosen = choose(part(train), part(test), np.eye(2), 0.7, [0.0], 0.03, delays=(0, 3, 6, 9))
+    assert chosen.layer.delay == 6 and chosen.record["chosen"]["delay"] == 6
+    assert chosen.layer.template_gain > 0
+
+
 def test_progress_is_causal_and_zero_until_the_actor_moves():
     rng = np.random.default_rng(1)
     layer = _layer(rng, alpha=0.0)
