@@ -13,8 +13,10 @@ the mean per-joint position error over every frame (MPJPE), in the body frame.
 A small net's result depends on its initial weights (one kicking FNN of five lands at
 24 % where the others are at 10-13 %), so each net is trained from five seeds and the
 medians are compared. Measured (median of seeds 0-4, error over amplitude): punching FNN
-0.106, RNN 0.094 (0.89 of it); kicking FNN 0.132, RNN 0.102 (0.77; per seed the RNN
-stays within 0.08-0.11, the FNN spreads over 0.08-0.16). The RNN's edge comes from its
+0.106, RNN 0.093 (0.88 of it); kicking FNN 0.132, RNN 0.109 (0.83; per seed the RNN
+0.095-0.114 but for seed 3 at 0.465, the FNN spreads over 0.08-0.16: the Elman net's
+seed 3 was at 0.082 before its blend trained the chooser's net on instead of retraining
+it from the initial weights, which the dry run needed). The RNN's edge comes from its
 memory: its linear part keeps 0.5 s of the attack (``RNN_LINEAR_HISTORY``), so the
 block's height is still known while it comes down after the strike; with the FNN's
 window (5 postures for kicks) the RNN was at 0.184 against the FNN's 0.164 on kicking
