@@ -68,9 +68,10 @@ from nao_duet.interaction.train_lm import EpochRecord, LmConfig, TrainResult, tr
 from nao_duet.interaction.windows import history_windows
 
 FORMAT_NAME = "nao-duet-interaction-model"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version of the model file layout; :func:`load_model` refuses anything newer (2 added
-the response layer, ``mapping.response.*``: a version-1 reader would drop it unseen)."""
+the response layer, ``mapping.response.*``: a version-1 reader would drop it unseen; 3
+its reaction delay, a sixth ``mapping.response.params`` value)."""
 
 SHORTCUTS = ("blend", "ridge", "none")
 """How the mapping net is combined with the linear (ridge) map: a blend chosen on held-out
@@ -81,6 +82,13 @@ RIDGE_PENALTIES = ("grouped", "gcv")
 
 VALIDATION_SPLITS = ("participants", "recordings")
 """What the validation split holds out: whole participants, or whole recordings."""
+
+REACTION_DELAY_STEP: float = 0.1
+"""Step [s] of the reaction delays the response layer's choice tries (``reaction_delay``)."""
+
+BLEND_VAL_FRACTION: float = 0.15
+"""Least share of the recordings a trainbr blend holds out to choose its net's share
+(trainbr itself never stops on them, so ``val_fraction`` 0 would leave the share 1)."""
 
 BLEND_GRID = tuple(float(v) for v in np.round(np.linspace(0.0, 1.0, 21), 10))
 """Net shares tried for the ``blend`` shortcut (the linear map gets the rest)."""
@@ -126,6 +134,7 @@ _REAL_FIELDS = (
     "min_amplitude",
     "smoothing",
     "error_budget",
+    "reaction_delay",
 )
 _BOOL_FIELDS = ("actor_place", "mirror")
 
@@ -201,7 +210,7 @@ def paper_config(net: str, components: int = 4, **overrides: Any) -> ModelConfig
         )
     fixed = {"shortcut", "mirror", "actor_place", "trainer", "history", "hidden", "epochs"}
     fixed |= {"actor_components", "reactor_components", "linear_history", "variance"}
-    fixed |= {"min_amplitude", "smoothing", "error_budget"}
+    fixed |= {"min_amplitude", "smoothing", "error_budget", "reaction_delay"}
     changed = sorted(fixed & set(overrides))
     if changed:
         raise InteractionError(
@@ -246,7 +255,9 @@ class ModelConfig:
         variance: Fraction of variance a space keeps when its axis count is None.
         fps: Frame rate in Hz the recordings are resampled to.
         val_fraction: Share of training recordings held out for trainlm's early stopping
-            (whole recordings, so neighbouring frames do not leak into validation).
+            (whole recordings, so neighbouring frames do not leak into validation) and
+            the blend's share; a trainbr blend holds out at least
+            :data:`BLEND_VAL_FRACTION` (see ``shortcut``).
         epochs: Maximum epochs (None = the trainer's default).
         time_limit: Maximum time of the whole fit in seconds, posture spaces and the
             ridge map's cross-validation included (a trainbr net in the ``blend`` trains
@@ -269,9 +280,14 @@ class ModelConfig:
             net's output layer scaled by ``s`` plus a shortcut of ``1 - s`` times the
             ridge map refitted on all training recordings. Without validation data
             (fewer than two recordings) ``s = 1``. trainbr itself still ignores the
-            validation part (MATLAB's semantics): the share is chosen with a trainbr net
-            trained on the training part, and the net kept is then trained from the same
-            start on every recording (twice the training time).
+            validation part (MATLAB's semantics), so a trainbr blend holds out at least
+            :data:`BLEND_VAL_FRACTION` of the recordings for its share even when
+            ``val_fraction`` is 0: the share is chosen with a trainbr net trained on the
+            training part, and that net is then trained on, from where it stopped, on
+            every recording (twice the training time). Retraining from the initial
+            weights instead gave another net than the one the share was chosen for: on
+            the dry run's unseen 1.4 m punch, 0.15-0.48 of the response's amplitude over
+            six seeds against 0.14-0.23 continued.
             ``"ridge"``: a fixed linear shortcut from the scaled window to
             the scaled output, the ridge solution on all training recordings (penalty
             by ``ridge_penalty``); the net learns the residual,
@@ -323,6 +339,12 @@ class ModelConfig:
             smoothed: on clean synthetic punches the lag costs error). On the real
             recordings smoothing raised the speed correlation (the tracker's jitter is
             no movement of the person's).
+        reaction_delay: The longest reaction delay [s] of the response layer's template
+            (it reads the attack's progress that late, so the movement it adds follows
+            the attacker's as a person's answer does; issue 19 measured the attacker's
+            speed 0.2-0.4 s earlier correlating best with the defender's): the choice on
+            the validation part tries 0 to this in steps of :data:`REACTION_DELAY_STEP`,
+            with the gains and the smoothing. 0: in step with the attack.
     """
 
     net: str = "fnn"
@@ -351,6 +373,7 @@ class ModelConfig:
     min_amplitude: float = 0.7
     smoothing: float = 0.1
     error_budget: float = 0.03
+    reaction_delay: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self._type_problems()
@@ -405,6 +428,8 @@ class ModelConfig:
             problems.append(f"min_amplitude must be in [0, 2], got {self.min_amplitude}")
         if not 0.0 <= self.error_budget <= 1.0:
             problems.append(f"error_budget must be in [0, 1], got {self.error_budget}")
+        if not 0.0 <= self.reaction_delay <= 2.0:
+            problems.append(f"reaction_delay must be in [0, 2] s, got {self.reaction_delay}")
         if not 0.0 <= self.smoothing <= 2.0:
             problems.append(f"smoothing must be in [0, 2] s, got {self.smoothing}")
         if problems:
@@ -458,6 +483,7 @@ class ModelConfig:
         # Files older than an option: not mirrored, no response layer.
         values = {"mirror": False, "min_amplitude": 0.0, "smoothing": 0.0} | dict(data)
         values.setdefault("error_budget", 0.0)
+        values.setdefault("reaction_delay", 0.0)
         if values.get("time_limit") is None:
             values["time_limit"] = math.inf
         try:
@@ -1101,8 +1127,13 @@ def fit_interaction_model(
     trainer = cfg.resolved_trainer
     shortcut_kind = cfg.resolved_shortcut
     # trainbr does not use validation data (MATLAB disables it); the others stop on it.
-    # The blend's share is chosen on held-out data whatever the trainer.
-    fraction = 0.0 if trainer == "br" and shortcut_kind != "blend" else cfg.val_fraction
+    # The blend's share is chosen on held-out data whatever the trainer: a trainbr blend
+    # holds some out even at val_fraction 0 (without, its share is 1 and the answer is a
+    # bare net's, which depends on the draw of its initial weights: the dry run's unseen
+    # punch at 0.37-0.89 of the response's amplitude over six seeds).
+    fraction = cfg.val_fraction
+    if trainer == "br":
+        fraction = max(fraction, BLEND_VAL_FRACTION) if shortcut_kind == "blend" else 0.0
     # Splits and folds are drawn over the originals; a mirror goes where its original goes.
     if cfg.validation == "participants":
         train_idx, val_idx = _split_by_participant(originals, fraction, cfg.seed)
@@ -1214,10 +1245,9 @@ def fit_interaction_model(
         chooser = None
         if refit and share > 0:
             # trainbr needs no validation data: the share was chosen with a net trained
-            # on the training part; the net kept is trained the same way, from the same
-            # start, on every recording (the paper's trainbr net, then blended).
+            # on the training part; that net is trained on, from where it stopped, on
+            # every recording, so the net kept is still the one the share was chosen for.
             chooser = {"epochs": result.epochs, "stop_reason": result.stop_reason}
-            set_flat_weights(net, problem.w0)
             problem = SequenceObjective(net, x, y, gram_precision=GRAM_PRECISION)
             result = _train(trainer, problem, cfg, progress, remaining())
             set_flat_weights(net, result.weights)
@@ -1316,6 +1346,10 @@ def _fit_response(
     validation part: gain 1, no template, the configured smoothing.
     """
     alpha = alpha_for(cfg.smoothing, cfg.fps)
+    # Reaction delays tried [frames]: 0 to cfg.reaction_delay in steps of 0.1 s.
+    step = max(1, round(REACTION_DELAY_STEP * cfg.fps))
+    delays = tuple(range(0, round(cfg.reaction_delay * cfg.fps) + 1, step))
+    delay = 0
     everything = range(len(actor_z))
     scale = _progress_scale([actor_z[i] for i in everything])
     record: dict[str, Any] = {}
@@ -1336,17 +1370,19 @@ def _fit_response(
             cfg.min_amplitude,
             [alpha],
             cfg.error_budget,
+            delays,
         )
-        gain, template_gain, alpha = (
+        gain, template_gain, alpha, delay = (
             choice.layer.gain,
             choice.layer.template_gain,
             choice.layer.alpha,
+            choice.layer.delay,
         )
         record = choice.record
     plain = [mapping.predict(actor_z[i], places[i]) for i in everything]
     residuals = [targets[i] - _smooth(plain[i], alpha) for i in everything]
-    template = fit_template(actor_z, residuals, scale)
-    layer = ResponseLayer(gain, template_gain, alpha, scale, template)
+    template = fit_template(actor_z, residuals, scale, delay=delay)
+    layer = ResponseLayer(gain, template_gain, alpha, scale, template, delay=delay)
     return layer, record | {"layer": layer.describe()}
 
 
