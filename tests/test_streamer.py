@@ -77,7 +77,9 @@ def test_adversarial_producer_only_ever_yields_safe_commands():
 
 
 def test_stall_skips_ticks_and_never_jumps():
-    streamer, sink, clock = _make()
+    # The velocity limit is judged alone: the balance stage slows a fast arm raise further
+    # (its ZMP margin), which is tested in tests/test_balance_guard.py.
+    streamer, sink, clock = _make(StreamerConfig(guard=None))
     far = STAND.copy()
     far[NAO_V6.index("LShoulderPitch")] = -2.0  # 3.4 rad away
     streamer.set_target(far)
