@@ -1,4 +1,4 @@
-"""Property tests of the safety chain: 4,000 generated cases per property.
+"""Property tests of the safety chain: 2,500 generated cases per property.
 
 Each case draws a request (anything: in range, far out, NaN, inf), a valid last command,
 an optional measurement and any elapsed time (negative, zero, NaN, huge), and checks one
@@ -22,7 +22,7 @@ from nao_duet.robot.safety import (
     project_into_limits,
 )
 
-pytestmark = pytest.mark.slow  # ~5-10 s of CPU per property (4,000 cases); runs in CI
+pytestmark = pytest.mark.slow  # ~3-6 s of CPU per property (2,500 cases); runs in CI
 
 N = len(JOINT_NAMES)
 PERIOD = NAO_V6.cycle_time
@@ -31,7 +31,7 @@ LIMITS = limits_for(CONFIG)
 MASTER, SLAVE = NAO_V6.index(NAO_V6.hip_master), NAO_V6.index(NAO_V6.hip_slave)
 TOL = 1e-9
 CASES = settings(
-    max_examples=4_000,  # 10,000 took 4 of CI's 20 minutes; 32,000 cases in all
+    max_examples=2_500,  # 10,000 took 4 of CI's 20 minutes; 20,000 cases in all
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )

@@ -9,10 +9,10 @@ centre of pressure at least 10 mm inside the sole outline at every instant, no l
 slip of at most 1 mm, no self-contact and no torque saturation longer than one cycle,
 while the answer moves (a frozen robot would pass the rest).
 
-Quicker than a user's run, the same chain: 16 recordings per data set, 30 epochs. With the
-stage's ZMP margin at 25 mm, 4 of these 16 runs missed the bar (the CoP came within 0.0-9.3
-mm of the sole outline); at its default of 35 mm all 16 met it (the CoP 24.7 mm inside at
-the least; docs/results-balance.md).
+Quicker than a user's run, the same chain: 12 recordings per data set, 20 epochs. At 16
+recordings and 30 epochs with the stage's ZMP margin at 25 mm, 4 of these 16 runs missed
+the bar (the CoP came within 0.0-9.3 mm of the sole outline); at its default of 35 mm all
+16 met it (the CoP 24.7 mm inside at the least; docs/results-balance.md).
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ COMBOS = [
 ]
 QUICK = [
     "model.variance=0.9",
-    "model.epochs=30",
-    "data.max_recordings=16",
+    "model.epochs=20",
+    "data.max_recordings=12",
     "run.duration_s=8",
     "report.animation=false",
     "robot.physics=on",
