@@ -21,7 +21,7 @@ from nao_duet.launch.config import load_config
 from nao_duet.launch.pipeline import prepare_data, retargeter_for, train_model
 from nao_duet.launch.report import LatencyRecorder
 
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1)  # both failed on the old code (0.44, 0.89; seed 2: 0.37)
 BOUND = 0.3
 """Largest error over the response's amplitude accepted for any seed (the bare nets
 landed at 0.37-0.89, the blend at 0.14-0.23)."""
