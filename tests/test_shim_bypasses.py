@@ -427,3 +427,26 @@ def test_the_client_chain_always_has_a_velocity_reference():
         assert abs(out[head] - measured[head]) <= step + 1e-12
         chain.unsend()
     assert chain.last_command[head] == measured[head]
+
+
+def test_a_watchdog_that_cannot_hold_keeps_the_targets_the_joints_head_for(sim, start_shim):
+    # Before: a stall on a robot that was stiff but not woken up (no killAll to hold it)
+    # made the shim forget every joint's last command and take the measured angles
+    # instead; RAnkleRoll, still on its slow way to 0.37 rad, then let RAnklePitch go to
+    # -0.88 rad, where the roll table ends at 0.165 (the fuzz: 0.377 outside, in 1 of 6).
+    shim = start_shim("--watchdog-min-timeout", "0.2")
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        motion.setStiffnesses("RLeg", 1.0)  # stiff, but never woken up: no hold
+        for _ in range(5):
+            motion.setAngles("RAnkleRoll", 0.37, 0.02)  # 0.09 rad/s: 4 s to get there
+            time.sleep(0.012)
+        wait_for(lambda: shim.gateway.watchdog_fires, what="the watchdog")
+        assert "hold" not in shim.gateway.watchdog_fires[0]["steps"]
+        for _ in range(20):
+            motion.setAngles("RAnklePitch", -0.88, 1.0)
+            time.sleep(0.012)
+        target = sim.snapshot()["target"]
+    assert violations(sim) == []
+    pitch, roll = (target[NAO_V6.index(n)] for n in ("RAnklePitch", "RAnkleRoll"))
+    assert pitch < -0.5 and roll < 0.2  # the pitch went on and took the roll along

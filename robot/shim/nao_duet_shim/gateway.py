@@ -405,12 +405,6 @@ class Gateway(object):
                 if moves:
                     self.safety.invalidate(joints)
 
-    def safety_after_motion(self):
-        """After a blocking motion or a stop the robot is wherever NAOqi left it: the next
-        command re-reads it, and the measured angles are its velocity reference."""
-        with self._motion_lock:
-            self.safety.invalidate()
-
     # --- handlers: stiffness --------------------------------------------------------
     def _stiffness_values(self, values, what):
         out = []
@@ -778,8 +772,10 @@ class Gateway(object):
                         ),
                     )
         finally:
-            with self._motion_lock:
-                self.safety.invalidate()
+            # No invalidate here: killAll (after_stop) and the posture (_blocking_motion)
+            # re-read the joints they stopped or moved. Without them (a robot not woken
+            # up, a failed step) the joints still head for their last commands, which
+            # must stay the base: the measured angles would hide where they are going.
             self._recovering.clear()
             self.watchdog_fires.append(event)
             LOG.warning("watchdog: done: %s", ", ".join(event["steps"]))
