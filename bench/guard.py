@@ -33,9 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from nao_duet.robot.balance_guard import GuardConfig  # noqa: E402
+from nao_duet.robot.balance_guard import BodyGuard, GuardConfig  # noqa: E402
 from nao_duet.robot.joints import NAO_V6  # noqa: E402
-from nao_duet.robot.safety import SafetyFilter  # noqa: E402
+from nao_duet.robot.safety import SafetyFilter, limits_for  # noqa: E402
 
 PERIOD = NAO_V6.cycle_time
 BASE = np.array(NAO_V6.posture("StandInit"), dtype=float)
@@ -71,11 +71,22 @@ def workload(kind: str, n: int, seed: int = 0) -> list[np.ndarray]:
     return requests
 
 
-def run(requests: list[np.ndarray], guard: bool) -> dict[str, np.ndarray]:
+def run(requests: list[np.ndarray], guard: bool, compiled: bool = True) -> dict[str, np.ndarray]:
     """Per call [s]: the chain's wall and CPU time, and (with the stage) the stage's own
     (``prepare`` + ``finish``, timed inside the chain), streaming ``requests`` through a
-    fresh filter."""
+    fresh filter; ``compiled`` False: the stage's Python methods (the reference)."""
     chain = SafetyFilter(BASE, PERIOD, guard=GuardConfig() if guard else None)
+    if guard and not compiled:
+        limits = limits_for(chain.config)
+        chain.guard = BodyGuard(
+            chain.last_command,
+            PERIOD,
+            limits.max_velocity * chain.config.velocity_scale,
+            limits.lower,
+            limits.upper,
+            GuardConfig(),
+            compiled=False,
+        )
     n = len(requests)
     out = {key: np.zeros(n) for key in ("wall", "cpu", "stage_wall", "stage_cpu")}
     k = 0
@@ -111,14 +122,26 @@ def main() -> None:
     parser.add_argument("--requests", type=int, default=3000)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--workloads", default="arms,near,legs,random")
+    parser.add_argument(
+        "--reference",
+        action="store_true",
+        help="time the stage's Python methods instead of its compiled kernels",
+    )
     args = parser.parse_args()
-    out = {"bench": "guard", "requests": args.requests, "rounds": args.rounds, "workloads": {}}
+    compiled = not args.reference
+    out = {
+        "bench": "guard",
+        "requests": args.requests,
+        "rounds": args.rounds,
+        "stage": "compiled" if compiled else "reference",
+        "workloads": {},
+    }
     for kind in args.workloads.split(","):
         requests = workload(kind, args.requests)
         base, staged = [], []
         for _ in range(args.rounds):
             base.append(run(requests, guard=False))
-            staged.append(run(requests, guard=True))
+            staged.append(run(requests, guard=True, compiled=compiled))
 
         def joined(rounds, key):
             return np.concatenate([r[key] for r in rounds])

@@ -37,6 +37,9 @@ holds: it only ever moves a command back toward the last one, or holds the legs)
 The geometry (kinematics, centre of mass, sole frames and Jacobians, pair distances) runs
 in MuJoCo (:mod:`nao_duet.robot.body_mujoco`) on the same shapes as the numpy
 :class:`~nao_duet.robot.body.BodyModel`, whose :class:`SoleKeeper` the retargeter uses.
+By default the steps above run compiled (:mod:`nao_duet.robot.guard_kernels`: numba
+calling MuJoCo's C functions, the same steps and numbers as the Python methods here,
+which stay the reference: about 0.1 ms per command instead of 0.2 to 0.7).
 
 The support polygon is the convex hull of both soles' FSR points (the package's foot
 outline), which lie 10 to 25 mm inside NAO's sole edges: a margin here is a larger margin
@@ -79,6 +82,7 @@ _PATH_FACTOR = 1.25  # a point's path over one step against its chord (joint ste
 _REPORT_EXTRA = 0.05  # [m]: pair distances are measured up to collision_margin + this
 _BOUND_SLACK = 0.0005  # [m]: a sample is measured unless its bound keeps the margin by this
 _EYE3, _EYE6 = np.eye(3), np.eye(6)
+_NONE_CACHED = np.zeros(0)  # the compiled finish's "prepare left no posture"
 
 
 class GuardConfigError(RobotError, ValueError):
@@ -304,6 +308,11 @@ class BodyGuard:
         config: margins.
         table: the joint table.
         body: the body model (default: the package's).
+        compiled: run the stage in the compiled kernels
+            (:mod:`nao_duet.robot.guard_kernels`, loaded here: the first guard of a
+            process waits about 1 s for numba and its cache, 30 s for a cold compile);
+            False: in the Python methods below (the reference the kernels are tested
+            against).
 
     Attributes:
         active: whether the start posture is standing (both soles flat, side by side, the
@@ -320,6 +329,7 @@ class BodyGuard:
         config: GuardConfig = GuardConfig(),  # noqa: B008 (frozen)
         table: JointTable = NAO_V6,
         body: BodyModel | None = None,
+        compiled: bool = True,
     ) -> None:
         self.config = config
         self.body = body if body is not None else body_model()
@@ -383,6 +393,53 @@ class BodyGuard:
         self._last_points = g.points()
         self._undo: tuple | None = None
         self._cached: np.ndarray | None = None  # the posture the geometry holds, its soles kept
+        self._shape = start.shape
+        self.compiled = bool(compiled) and self.active
+        self._kernels = None
+        if self.compiled:
+            self._compile(start)
+
+    def _compile(self, start: np.ndarray) -> None:
+        """Load the compiled kernels (:mod:`nao_duet.robot.guard_kernels`: numba compiles
+        them on first use, then loads them from its cache) and run both once on the start
+        posture, so that no command waits for a compile."""
+        from nao_duet.robot import guard_kernels as k  # numba loads only with a guard
+
+        g, cfg = self.geometry, self.config
+        m, d, bm, bd = g.model, g.data, g.batch_model, g.batch_data
+        cf = np.zeros(11)
+        cf[k.CF_SOLE_TOL] = cfg.sole_tolerance
+        cf[k.CF_SOLE_ROT_TOL] = cfg.sole_rotation_tolerance
+        cf[k.CF_COM_MARGIN] = cfg.com_margin
+        cf[k.CF_ZMP_MARGIN] = cfg.zmp_margin
+        cf[k.CF_COLLISION_MARGIN] = cfg.collision_margin
+        cf[k.CF_ZMP_GAIN] = self._zmp_gain
+        cf[k.CF_REPORT] = g.report
+        cf[k.CF_ROTATION_LENGTH] = _ROTATION_LENGTH
+        cf[k.CF_DAMPING] = _DAMPING
+        cf[k.CF_PATH_FACTOR] = _PATH_FACTOR
+        cf[k.CF_BOUND_SLACK] = _BOUND_SLACK
+        ci = np.zeros(7, dtype=np.int64)
+        ci[k.CI_LEFT], ci[k.CI_RIGHT] = g._sites
+        ci[k.CI_MASTER], ci[k.CI_SLAVE] = self._master, self._slave
+        ci[k.CI_BASELINE] = cfg.zmp_baseline
+        ci[k.CI_NSITE], ci[k.CI_NGEOM] = m.nsite, m.ngeom
+        ptr = np.array([m._address, d._address, bm._address, bd._address], dtype=np.uint64)
+        views = (d.qpos, d.xipos, d.site_xmat, d.site_xpos, d.geom_xmat, d.geom_xpos)
+        bviews = (bd.qpos, bd.xipos, bd.site_xmat, bd.site_xpos, bd.geom_xpos)
+        consts = (self._ref_rot, self._ref_pos, self._half_ref_rot_t, self._select, g._jac)
+        polygon = np.column_stack([self.polygon.normals, self.polygon.offsets])
+        geo = (g._weight, polygon, self._fractions, g._local_points, g._pair_geoms, m.geom_rbound)
+        qidx, legs, hands = g._qidx, self._legs, self._hands
+        limits = (self._leg_lower, self._leg_upper, self._leg_rate)
+        prepare = (ptr, views, ci, cf, qidx, legs, consts, limits)
+        finish = (ptr, views, bviews, ci, cf, qidx, legs, hands, consts, geo)
+        k.prepare(*prepare, start.copy(), start.copy(), 0.0)
+        com0, static0, clear0 = self._last
+        state = (self._history, com0, clear0, self._last_points)
+        k.finish(*finish, state, static0, start.copy(), start.copy(), _NONE_CACHED)
+        g.pose(start)
+        self._kernels = (k, (prepare, finish))
 
     # ------------------------------------------------------------------------ geometry
 
@@ -477,6 +534,8 @@ class BodyGuard:
         if not self.active:
             return request
         x = np.array(request, dtype=float)
+        if self._kernels is not None and x.shape == last.shape == self._shape:
+            return self._prepare_compiled(x, last, elapsed)
         legs = self._legs
         finite_all = np.isfinite(x)
         finite = finite_all[legs]
@@ -526,14 +585,42 @@ class BodyGuard:
             x[held] = np.asarray(request, dtype=float)[held]
         return x
 
+    def _prepare_compiled(self, request: np.ndarray, last: np.ndarray, elapsed) -> np.ndarray:
+        """:meth:`prepare` in the compiled kernel (``request``, ``last``: ``(26,)``)."""
+        try:
+            dt = float(elapsed)
+        except (TypeError, ValueError):
+            dt = 0.0  # apply_limits names the problem
+        dt = min(dt, self.period) if math.isfinite(dt) and dt > 0 else 0.0
+        kernels, args = self._kernels
+        x, cached = kernels.prepare(*args[0], request, np.array(last, dtype=float), dt)
+        self._cached = cached if len(cached) else None
+        return x
+
     def finish(self, command: np.ndarray, last: np.ndarray) -> GuardVerdict:
         """Stages 1 (the check), 2 and 3 on a command already within the limits."""
         if not self.active:
             v = GuardVerdict(command, None, 1.0, math.nan, math.nan, math.nan)
             self.last_verdict = v
             return v
-        g = self.geometry
         cached, self._cached = self._cached, None
+        if self._kernels is not None and command.shape == last.shape == self._shape:
+            kernels, args = self._kernels
+            com0, static0, clear0 = self._last
+            out, code, fraction, com, static, zmp, clear, points, history, least = kernels.finish(
+                *args[1],
+                (self._history, com0, clear0, self._last_points),
+                static0,
+                np.array(command, dtype=float),
+                np.array(last, dtype=float),
+                _NONE_CACHED if cached is None else cached,
+            )
+            self._undo = (self._history, self._last, self._last_points)
+            self._history, self._last, self._last_points = history, (com, static, clear), points
+            v = GuardVerdict(out, kernels.REASONS[code], fraction, static, zmp, least)
+            self.last_verdict = v
+            return v
+        g = self.geometry
         legs = self._legs
         if cached is not None and cached.tolist() == command.tolist():
             feet_ok = True  # prepare posed these legs and found they keep the soles
