@@ -13,9 +13,11 @@ reference: a posture's clearances are 65 ``mj_geomDistance`` calls rather than o
 ``mj_collision`` (numba cannot read ``mjData.contact``); both run the same narrow-phase
 functions and agree to 1e-16 m.
 
-Importing this module loads numba (about 0.2 s) and the compiled kernels from numba's
-cache beside this file (compiled there on first use: seconds), so it is imported only when
-a guard is built. Lengths in m, angles in rad.
+Importing this module imports numba (about 0.3 s), so only a guard imports it, when it is
+built. The kernels' first call compiles them (about 25 s) into numba's cache beside this
+file (``__pycache__``). Later processes load them from there: about 1 s for the first
+guard, with numba's own setup. A guard calls both once on its start posture, so no
+command waits for them. Lengths in m, angles in rad.
 """
 
 from __future__ import annotations
