@@ -21,4 +21,14 @@ step "installing torch 2.13.0, CPU build (the longest step: about 1 min, more to
 .venv/bin/python -m pip install -q torch==2.13.0 ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"}
 step "installing nao-duet and its test tools: numpy, scipy, matplotlib, pytest... (about 1 min)"
 .venv/bin/python -m pip install -q -e '.[dev]'
+# The balance stage's kernels compile on the first guard built (numba caches them beside
+# robot/guard_kernels.py): here, rather than in a first run while a robot waits.
+step "compiling the balance stage's kernels (about 30 s; later runs load them in about 1 s)"
+.venv/bin/python -c "
+import numpy as np
+from nao_duet.robot.joints import NAO_V6
+from nao_duet.robot.safety import SafetyFilter
+from nao_duet.robot.balance_guard import GuardConfig
+SafetyFilter(np.array(NAO_V6.posture('StandInit')), NAO_V6.cycle_time, guard=GuardConfig())
+"
 step "done; next: .venv/bin/nao-duet run launch/dry_run.toml (about 30 s)"
