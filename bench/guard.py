@@ -18,7 +18,9 @@ stage (wall), the stage's share (with minus without, at the median and p99) and 
 the same chains' CPU time (``time.thread_time_ns``: the machine may be shared, and CPU
 time leaves out the time other processes take the core); and the stage's own time, wall
 and CPU, measured around its two calls inside the chain (``stage_own_*``: median and p99
-over all commands of all rounds). Prints JSON. Target: the stage's p99 <= 0.3 ms (issue 17).
+over all commands of all rounds). ``--reference`` times the stage's Python methods
+(``BodyGuard(..., compiled=False)``) instead of its compiled kernels. Prints JSON. Target:
+the stage's p99 <= 0.3 ms (issue 17).
 """
 
 from __future__ import annotations

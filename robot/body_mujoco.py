@@ -12,6 +12,9 @@ pair closer than a reporting distance with its surface distance (``contact.dist`
 A second model holds several copies of the robot, so the samples of a step take one
 ``mj_kinematics`` call; single pairs of one copy are measured by ``mj_geomDistance``.
 
+The stage's compiled kernels (:mod:`nao_duet.robot.guard_kernels`) call the same MuJoCo
+functions on this class's models, data and index arrays.
+
 The numpy :class:`~nao_duet.robot.body.BodyModel` stays the reference (and the
 retargeter's batched model); the tests check both agree. Lengths in m, angles in rad, the
 torso frame as the URDF's; ``RHipYawPitch`` follows ``LHipYawPitch`` (one motor).
