@@ -115,3 +115,21 @@ def test_compiled_stage_undoes_and_holds_as_the_reference() -> None:
             fast.unsend()
             slow.unsend()
             np.testing.assert_allclose(fast.last_command, slow.last_command, rtol=0, atol=1e-12)
+
+
+def test_the_kernels_are_ready_when_the_guard_is_built() -> None:
+    """Building a guard compiles (or loads) both kernels for the types the commands bring,
+    so no command compiles one: read-only commands, NaN joints, leg motion, arms into the
+    body and an unsent command leave each kernel with the one signature it had."""
+    from nao_duet.robot import guard_kernels
+
+    chain = SafetyFilter(STAND, PERIOD, guard=GuardConfig())
+    kernels = (guard_kernels.prepare, guard_kernels.finish)
+    before = [list(k.signatures) for k in kernels]
+    assert all(len(s) == 1 for s in before), before
+    for kind in ("random", "legs", "near"):
+        for request in _requests(kind, 60, 7):
+            request.setflags(write=False)
+            chain(request, PERIOD)
+        chain.unsend()
+    assert [list(k.signatures) for k in kernels] == before
