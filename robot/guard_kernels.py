@@ -54,7 +54,15 @@ _mul_mat_t_vec = types.ExternalFunction(
 REASONS = (None, "feet", "balance_static", "balance_dynamic", "self_collision")
 _FEET, _STATIC, _DYNAMIC, _COLLISION = 1, 2, 3, 4
 
-# Indices into the float constants ``cf`` (see BodyGuard._kernel_args).
+# The arguments, as BodyGuard._compile packs them: ``ptr`` the four model and data
+# addresses; ``views`` the single data's qpos, xipos, site_xmat, site_xpos, geom_xmat,
+# geom_xpos; ``bviews`` the batch data's qpos, xipos, site_xmat, site_xpos, geom_xpos;
+# ``consts`` the reference sole rotation and position, 0.5 L R_ref^T, the leg selection
+# (nv, 11) and a (4, 3, nv) Jacobian buffer; ``geo`` the body weights, the polygon's
+# edges (nx, ny, offset), the step's fractions, the shapes' bounding points, the pairs'
+# shapes and the shapes' bounding radii; ``state`` the centre-of-mass history, the last
+# command's centre of mass, clearances and shape points.
+# Indices into the float constants ``cf``.
 (
     CF_SOLE_TOL,
     CF_SOLE_ROT_TOL,
@@ -203,7 +211,7 @@ def _project(ptr, views, ci, cf, qidx, legs, consts, q, steps, have_error, e, m,
 
 
 @numba.njit(**_JIT)
-def prepare_legs(ptr, views, ci, cf, qidx, legs, consts, x, last, window):
+def _prepare_legs(ptr, views, ci, cf, qidx, legs, consts, x, last, window):
     """Stage 1 from the first pose on (BodyGuard.prepare after its input handling): ``x``
     in place; returns whether the model is left posed at ``x`` with its soles kept."""
     qpos, site_xmat, site_xpos = views[0], views[2], views[3]
@@ -268,7 +276,7 @@ def prepare(ptr, views, ci, cf, qidx, legs, consts, limits, request, last, dt):
     cached = none
     if not same:
         window = leg_rate * dt
-        if prepare_legs(ptr, views, ci, cf, qidx, legs, consts, x, last, window):
+        if _prepare_legs(ptr, views, ci, cf, qidx, legs, consts, x, last, window):
             cached = x.copy()
     for i in range(x.size):
         if held[i]:
