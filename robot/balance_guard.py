@@ -48,6 +48,7 @@ to the sole's outline. Units: m, rad, s.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -82,6 +83,7 @@ _PATH_FACTOR = 1.25  # a point's path over one step against its chord (joint ste
 _REPORT_EXTRA = 0.05  # [m]: pair distances are measured up to collision_margin + this
 _BOUND_SLACK = 0.0005  # [m]: a sample is measured unless its bound keeps the margin by this
 _EYE3, _EYE6 = np.eye(3), np.eye(6)
+_LOG = logging.getLogger(__name__)
 _NONE_CACHED = np.zeros(0)  # the compiled finish's "prepare left no posture"
 
 
@@ -397,7 +399,19 @@ class BodyGuard:
         self.compiled = bool(compiled) and self.active
         self._kernels = None
         if self.compiled:
-            self._compile(start)
+            try:
+                self._compile(start)
+            except Exception as exc:  # noqa: BLE001 (any failure of numba or its cache)
+                # The Python methods make the same decisions, at about five times the
+                # cost: a broken compiler must not keep a robot from its safety chain.
+                _LOG.warning(
+                    "balance stage: the compiled kernels are unavailable (%s: %s);"
+                    " running the Python stage (same decisions, slower)",
+                    type(exc).__name__,
+                    str(exc).splitlines()[0] if str(exc) else "",
+                )
+                self.compiled, self._kernels = False, None
+                self.geometry.pose(start)
 
     def _compile(self, start: np.ndarray) -> None:
         """Load the compiled kernels (:mod:`nao_duet.robot.guard_kernels`: numba compiles

@@ -133,3 +133,20 @@ def test_the_kernels_are_ready_when_the_guard_is_built() -> None:
             chain(request, PERIOD)
         chain.unsend()
     assert [list(k.signatures) for k in kernels] == before
+
+
+def test_a_broken_compiler_leaves_the_python_stage_in_charge(monkeypatch, caplog):
+    # numba missing, its cache unreadable, LLVM failing: the chain must still guard.
+    import sys
+
+    monkeypatch.setitem(sys.modules, "nao_duet.robot.guard_kernels", None)  # import fails
+    chain = SafetyFilter(STAND, PERIOD, guard=GuardConfig())
+    assert chain.guard.active and not chain.guard.compiled
+    assert "running the Python stage" in caplog.text
+    request = STAND.copy()
+    request[NAO_V6.index("LShoulderPitch")] = -1.2  # a fast arm raise: the stage slows it
+    reasons = set()
+    for _ in range(60):
+        chain(request, PERIOD)
+        reasons.add(chain.guard.last_verdict.reason)
+    assert "balance_dynamic" in reasons, reasons
