@@ -630,16 +630,7 @@ class SafetyFilter:
         if guard is not None and guard.active:
             result = self._guarded(guard, request, elapsed, measured)
         else:
-            result = apply_limits(
-                request,
-                self.last_command,
-                elapsed,
-                self.period,
-                measured,
-                self.config,
-                self.table,
-                self._before_last,
-            )
+            result = self._limits(request, elapsed, measured)
         self._undo = (self.last_command, self._before_last)
         self._before_last = self.last_command
         self.last_command = result.command
@@ -647,6 +638,19 @@ class SafetyFilter:
         for clamp in result.clamps:
             self.clamp_counts[self.table.index(clamp.joint), self._reason_column[clamp.reason]] += 1
         return result
+
+    def _limits(self, request, elapsed, measured) -> SafetyResult:
+        """:func:`apply_limits` against this chain's last two commands."""
+        return apply_limits(
+            request,
+            self.last_command,
+            elapsed,
+            self.period,
+            measured,
+            self.config,
+            self.table,
+            self._before_last,
+        )
 
     def _guarded(self, guard: BodyGuard, request, elapsed, measured) -> SafetyResult:
         """The limits between the balance and self-collision stage's two halves."""
@@ -664,16 +668,7 @@ class SafetyFilter:
                     Clamp(names[i], float(wanted[i]), float(prepared[i]), ClampReason.FEET)
                 )
             request = prepared
-        result = apply_limits(
-            request,
-            self.last_command,
-            elapsed,
-            self.period,
-            measured,
-            self.config,
-            self.table,
-            self._before_last,
-        )
+        result = self._limits(request, elapsed, measured)
         verdict = guard.finish(result.command, self.last_command)
         if verdict.reason is None:
             command = result.command

@@ -139,7 +139,10 @@ def test_a_broken_compiler_leaves_the_python_stage_in_charge(monkeypatch, caplog
     # numba missing, its cache unreadable, LLVM failing: the chain must still guard.
     import sys
 
+    import nao_duet.robot
+
     monkeypatch.setitem(sys.modules, "nao_duet.robot.guard_kernels", None)  # import fails
+    monkeypatch.delattr(nao_duet.robot, "guard_kernels", raising=False)
     chain = SafetyFilter(STAND, PERIOD, guard=GuardConfig())
     assert chain.guard.active and not chain.guard.compiled
     assert "running the Python stage" in caplog.text
