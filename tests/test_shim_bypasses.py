@@ -124,6 +124,128 @@ def test_an_interpolation_is_checked_from_where_the_joint_is(sim, start_shim):
     assert outcomes.count("refused") >= 1
 
 
+HEAD_YAW_SPEED = NAO_V6.joint("HeadYaw").max_velocity
+SLOW_TARGET, SLOW_FRACTION = 0.18, 0.02
+"""A first step within the velocity window (0.186 rad), at 0.149 rad/s: 1.2 s to go."""
+
+
+def _first_keyframe_away_from(motion, target: float, seconds: float) -> float:
+    """A first keyframe [rad] at ``seconds`` just reachable at max velocity from the
+    measured HeadYaw, on the side away from ``target``: from anywhere nearer the target
+    (where the joint goes on to while the call is on its way) it is too fast."""
+    measured = motion.getAngles("HeadYaw", True)[0]
+    away = -1.0 if target > measured else 1.0
+    return measured + away * HEAD_YAW_SPEED * seconds * (1 - 1e-5)
+
+
+def _interpolate_from_a_moving_joint(session, target: float) -> str:
+    """HeadYaw on its slow way to ``target``: an angleInterpolation whose first keyframe
+    is only just reachable from the measured angle; how the shim answered it."""
+    motion = session.service("ALMotion")
+    wait_for(lambda: motion.getAngles("HeadYaw", True)[0] > 0.02, what="HeadYaw to move")
+    first = _first_keyframe_away_from(motion, target, 0.15)
+    try:
+        motion.angleInterpolation("HeadYaw", [first], [0.15], True)
+    except RemoteError as exc:
+        assert exc.type_name == "SafetyRefused", exc
+        if "HeadYaw is measured at" in exc.message and f"{target:.6g}" in exc.message:
+            return "refused"
+        return f"refused without naming the target: {exc.message}"
+    clamps = session.call("Shim.getStatus")["clamps"]
+    return "clamped" if clamps.get("HeadYaw", {}).get("velocity", 0) >= 1 else "forwarded"
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_an_interpolation_from_a_joint_heading_for_an_unanswered_command(sim, start_shim, policy):
+    # A setAngles whose answer never came (the shim's call timed out) may have been taken:
+    # NAOqi took it late here, and HeadYaw went on to it at 0.75 rad/s. Before: the shim
+    # knew only its last answered command and the measured angle, so a first keyframe
+    # just reachable from there went through: 7.46 rad/s needed more than that from where
+    # the joint had got to when the call arrived (a velocity violation, 10 of 10 runs).
+    shim = start_shim("--call-timeout", "0.1", "--policy", policy)
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        sim.call(
+            "MockRobot.injectFault",
+            ["latency", {"seconds": 0.3, "methods": ["ALMotion.setAngles"]}],
+        )
+        with pytest.raises(RemoteError) as info:
+            motion.setAngles("HeadYaw", SLOW_TARGET, SLOW_FRACTION)
+        assert info.value.type_name == "TimeoutError"
+        sim.call("MockRobot.clearFaults", [])
+        outcome = _interpolate_from_a_moving_joint(session, SLOW_TARGET)
+    assert violations(sim) == []
+    assert outcome == ("clamped" if policy == "clamp" else "refused")
+
+
+class _SlowKillAll:
+    """The simulated NAO's backend, but NAOqi's answer to killAll comes 0.3 s late."""
+
+    def __init__(self, backend) -> None:
+        self.backend, self.name = backend, backend.name
+
+    def bind(self, service: str, method: str):
+        call = self.backend.bind(service, method)
+        if method != "killAll":
+            return call
+
+        def slow(args, timeout):
+            result = call(args, timeout)
+            time.sleep(0.3)
+            return result
+
+        return slow
+
+    def close(self) -> None:
+        self.backend.close()
+
+
+def test_a_command_sent_while_killall_is_answered_stays_where_the_joint_heads(sim):
+    # Before: killAll was forwarded outside the motion lock, and the stop then made the
+    # shim forget every joint's last command. A setAngles taken between NAOqi's stop and
+    # its answer was forgotten too: HeadYaw went on to 1.5 rad while the shim took the
+    # measured angle for its base, and a first keyframe just reachable from there needed
+    # more than max velocity from where the joint was (a velocity violation).
+    from nao_duet.robot.shim.harness import SimulatedNaoBackend, start_shim_in_thread
+
+    shim = start_shim_in_thread(_SlowKillAll(SimulatedNaoBackend(sim)))
+    try:
+        with connect(shim) as session, connect(shim) as stopper:
+            session.service("ALMotion").wakeUp()
+            stop = threading.Thread(target=lambda: stopper.call("ALMotion.killAll"))
+            stop.start()
+            time.sleep(0.1)  # NAOqi has stopped; its answer is still on its way
+            session.call("ALMotion.setAngles", "HeadYaw", SLOW_TARGET, SLOW_FRACTION)
+            stop.join(10.0)
+            outcome = _interpolate_from_a_moving_joint(session, SLOW_TARGET)
+    finally:
+        shim.stop()
+    assert violations(sim) == []
+    assert outcome == "clamped"
+
+
+def test_an_interpolation_after_a_posture_whose_answer_never_came(sim, start_shim):
+    # A goToPosture the shim gave up on (its motion timeout) goes on: LShoulderPitch on
+    # its way from StandInit's 1.40 rad to StandZero's 0 at 0.40 rad/s. Before: the shim
+    # re-read the base and forgot where the posture takes the joint, so a first keyframe
+    # just reachable from the measured angle, away from 0, went through too fast.
+    shim = start_shim("--motion-timeout", "1.0")
+    speed = NAO_V6.joint("LShoulderPitch").max_velocity
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        with pytest.raises(RemoteError) as info:
+            session.call("ALRobotPosture.goToPosture", "StandZero", 0.05)
+        assert info.value.type_name == "TimeoutError"
+        measured = motion.getAngles("LShoulderPitch", True)[0]
+        assert 0.3 < measured < 1.3  # on its way
+        first = measured + speed * 0.1 * (1 - 1e-5)  # below its 2.09 rad limit
+        motion.angleInterpolation("LShoulderPitch", [first], [0.1], True)
+        clamps = session.call("Shim.getStatus")["clamps"]
+    assert violations(sim) == []
+    assert clamps.get("LShoulderPitch", {}).get("velocity") == 1
+
+
 # ------------------------------------------------------------------------------ 3. power
 
 

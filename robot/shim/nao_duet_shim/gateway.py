@@ -27,6 +27,7 @@ from .errors import (
     ARGUMENT_ERROR,
     NAOQI_ERROR,
     NO_SUCH_METHOD,
+    TIMEOUT,
     WATCHDOG_ACTIVE,
     ShimError,
 )
@@ -254,8 +255,10 @@ class Gateway(object):
             )
             try:
                 self.naoqi("ALMotion", "setAngles", [out_joints, out_values, fraction])
-            except ShimError:
+            except ShimError as exc:
                 self.safety.restore(saved)  # NAOqi did not take it: keep the old reference
+                if exc.type_name == TIMEOUT:  # ... or took it and its answer never came
+                    self.safety.unanswered(dict((j, [v]) for j, v in zip(out_joints, out_values)))
                 raise
             self.safety.stamp_forwarded(out_joints, clock.monotonic())
             client.stream.note(now)
@@ -297,6 +300,7 @@ class Gateway(object):
             saved,
             joints,
             begun=True,
+            reach=dict(zip(joints, values)),
         )
 
     def _angle_interpolation_with_speed(self, client, method, params):
@@ -380,23 +384,36 @@ class Gateway(object):
         if moves:
             self.safety.invalidate(joints)
 
-    def _blocking_motion(self, heading, call, saved=None, joints=None, begun=False, moves=True):
+    def _blocking_motion(
+        self, heading, call, saved=None, joints=None, begun=False, moves=True, reach=None
+    ):
         """Run ``call()``, a motion NAOqi times itself, with ``heading`` (``{joint: rad}``
         where it takes the joints, if known) known to the safety net meanwhile: from its
         start the robot moves by itself, and the next command re-reads where it is.
         ``saved``: the safety net's reference before the motion's check, restored when
         NAOqi refuses the motion (its targets are then no reference). ``joints``: those
-        it moves (default: all)."""
+        it moves (default: all). ``reach``: ``{joint: [rad, ...]}`` every angle it takes
+        them through (default: ``heading``); a motion whose answer never came (a
+        timeout) may still be taking them there."""
         if not begun:
             with self._motion_lock:
                 self._begin_motion(heading, joints, moves)
         try:
-            return call()
-        except ShimError:
-            if saved is not None:
-                with self._motion_lock:
+            result = call()
+        except ShimError as exc:
+            with self._motion_lock:
+                if saved is not None:
                     self.safety.restore(saved)
+                if exc.type_name == TIMEOUT:
+                    if reach is None:
+                        reach = dict((j, [v]) for j, v in heading.items())
+                    self.safety.unanswered(reach)
             raise
+        else:
+            if moves:
+                with self._motion_lock:  # answered: the joints are where it left them
+                    self.safety.settled(joints)
+            return result
         finally:
             with self._motion_lock:
                 for j in heading:
@@ -549,12 +566,16 @@ class Gateway(object):
         def handler(client, method, params):
             _arity(params, method, 0)
             client.stream.end()  # an explicit stop ends the stream: no watchdog needed
-            try:
+            if name != "killAll":  # stopMove stops walking: the joints go on
                 return self.naoqi("ALMotion", name, [])
-            finally:
-                if name == "killAll":  # stopMove stops walking: the joints go on
-                    with self._motion_lock:
-                        self.safety.after_stop(clock.monotonic())
+            # The stop and what it makes the safety net forget in one hold: a command
+            # NAOqi took after the stop but before its answer was forgotten too, and
+            # the joint went on to a target the shim no longer knew.
+            with self._motion_lock:
+                try:
+                    return self.naoqi("ALMotion", name, [])
+                finally:
+                    self.safety.after_stop(clock.monotonic())
 
         return handler
 

@@ -37,7 +37,9 @@ class SafetyNet(object):
     re-read from NAOqi's measured angles for the joints a motion NAOqi runs by itself
     moved (postures, wakeUp, interpolations, killAll, the watchdog). While such a motion
     runs its joints are claimed (:meth:`claim`) and where it takes them is known
-    (``heading``).
+    (``heading``). A call whose answer never came may still be moving its joints
+    (:meth:`unanswered`): where it may take them stays known, through re-read bases, until
+    a command to them is answered, a motion of theirs ends or a stop (:meth:`settled`).
 
     Policy ``clamp``: non-finite values hold the last command, positions are clamped to
     the limits (coupled tables included; the independent's step is shortened so that
@@ -68,6 +70,9 @@ class SafetyNet(object):
         self._last_time = [None] * n  # when it was taken or will be reached [s]
         self._slack = [tolerance] * n  # [s] of the velocity tolerance left per joint
         self.heading = {}  # joint -> where a motion NAOqi runs by itself takes it [rad]
+        # (lo, hi) [rad] of the targets a call whose answer never came may still be taking
+        # each joint to (NAOqi may have taken it late); kept when the base is re-read.
+        self._pending = [None] * n
         self.busy = {}  # joint -> motions NAOqi runs by itself on it now (refcount)
         self.clamps = {}  # joint -> reason -> count
         self.refusals = 0
@@ -139,6 +144,7 @@ class SafetyNet(object):
             if t is not None and t > now:
                 self._ref[i] = self._last_time[i] = None  # measured, below
         self.invalidate()
+        self.settled()
 
     def set_base(self, values, now):
         """Take measured ``values`` (all joints, table order, rad) as the base of the
@@ -160,10 +166,42 @@ class SafetyNet(object):
 
     def save(self):
         """The last commands, to :meth:`restore` if NAOqi never got the next one."""
-        return list(self._last), list(self._ref), list(self._last_time), list(self._slack)
+        return (
+            list(self._last),
+            list(self._ref),
+            list(self._last_time),
+            list(self._slack),
+            list(self._pending),
+        )
 
     def restore(self, saved):
-        self._last, self._ref, self._last_time, self._slack = (list(x) for x in saved)
+        self._last, self._ref, self._last_time, self._slack, self._pending = (
+            list(x) for x in saved
+        )
+
+    def unanswered(self, targets):
+        """A call whose answer never came (a timeout): NAOqi may have taken it, late, and
+        be taking the joints to ``targets`` (``{joint: [rad, ...]}``) while the shim keeps
+        its last answered commands. Until a command to a joint is answered, or a motion or
+        a stop ends, its motions are checked from anywhere between where it is and these.
+        """
+        index = self.table.index
+        for j, values in targets.items():
+            values = [float(v) for v in values if is_finite(v)]
+            if not values:
+                continue
+            for i in set([index[j]] + (list(self._hip) if index[j] in self._hip else [])):
+                lo, hi = self._pending[i] or (min(values), max(values))
+                self._pending[i] = (min([lo] + values), max([hi] + values))
+
+    def settled(self, joints=None):
+        """NAOqi answered a motion (or a stop) of ``joints`` (default: all): they are where
+        it left them, heading for nothing an unanswered call asked for."""
+        if joints is None:
+            self._pending = [None] * len(self._pending)
+            return
+        for j in self._with_hip(joints):
+            self._pending[self.table.index[j]] = None
 
     def stamp_forwarded(self, joints, when):
         """Date the last command of ``joints`` at ``when``, the moment NAOqi took it.
@@ -343,6 +381,7 @@ class SafetyNet(object):
                 self._slack[i] = self.tolerance
             self._last[i] = self._ref[i] = new[j]
             self._last_time[i] = reach
+            self._pending[i] = None  # NAOqi's new target replaces whatever it had
         if new_master is not None:
             hip = index[master if master in new else slave]
             hip_time, hip_slack = self._last_time[hip], self._slack[hip]
@@ -350,6 +389,7 @@ class SafetyNet(object):
                 self._last[i] = self._ref[i] = new_master
                 self._last_time[i] = hip_time
                 self._slack[i] = hip_slack
+                self._pending[i] = None
         return out_joints, [new[j] for j in out_joints]
 
     def _keep_coupled_paths(self, new, changes, measured, now, check_velocity):
@@ -575,7 +615,7 @@ class SafetyNet(object):
                 # A hair inside the limit: NAOqi (and the simulated NAO) divide again.
                 step = table.max_velocity[i] * (t - prev_t) * (1 - KEYFRAME_MARGIN)
                 if k == 0 and len(starts) > 1:
-                    a = self._first_keyframe(changes, j, a, t, starts, step)
+                    a = self._first_keyframe(changes, j, a, t, starts, step, measured)
                 elif abs(a - prev) > step:
                     self._note(
                         changes,
@@ -649,12 +689,14 @@ class SafetyNet(object):
             self._last[i] = self._ref[i] = lists[j][-1]
             self._last_time[i] = now + times[j][-1]
             self._slack[i] = self.tolerance  # keyframes are checked exactly, no slack
+            self._pending[i] = None
         if master in lists or slave in lists:
             driver = master if master in lists else slave
             for i in self._hip:
                 self._last[i] = self._ref[i] = lists[driver][-1]
                 self._last_time[i] = now + times[driver][-1]
                 self._slack[i] = self.tolerance
+                self._pending[i] = None
         return [lists[j] for j in joints], [times[j] for j in joints]
 
     def _verify_targets(self, new, out_joints, now, check_velocity):
@@ -737,54 +779,58 @@ class SafetyNet(object):
 
     def _starts(self, joint, measured):
         """Where ``joint`` may be when NAOqi starts a trajectory [rad]: the last command,
-        where a motion running is taking it, and, if it was read, the measured angle
-        (clipped into the joint's range); the measured angle last."""
+        where a motion running is taking it, the ends of what unanswered calls may take it
+        to (:meth:`unanswered`), and, if it was read, the measured angle (clipped into the
+        joint's range); the measured angle last.
+
+        The joint goes on moving between the reading and the moment NAOqi starts the
+        trajectory, toward one of these, so it is anywhere between the measured angle
+        and them: a keyframe within reach of every one is within reach of all between.
+        """
         i = self.table.index[joint]
         out = [self._last[i]]
         if joint in self.heading:  # a motion NAOqi runs by itself is taking it there
             out.append(self.heading[joint])
+        if self._pending[i] is not None:
+            out.extend(v for v in self._pending[i] if v not in out)
         if joint in measured:
             m = _clip(measured[joint], self.table.lower[i], self.table.upper[i])
             if m != out[0]:
                 out.append(m)
         return out
 
-    def _first_keyframe(self, changes, joint, a, t, starts, step):
+    def _first_keyframe(self, changes, joint, a, t, starts, step, measured):
         """The first keyframe ``a`` [rad] at ``t`` [s], clamped to within ``step`` [rad]
-        of every start.
+        of every start (``measured``: ``{joint: rad}`` read just now, for the message).
 
         Raises:
             ShimError: ``SafetyRefused`` when no angle is within reach of every start.
         """
+        i = self.table.index[joint]
+        m = None
+        if joint in measured:
+            m = _clip(measured[joint], self.table.lower[i], self.table.upper[i])
+        where = "%s is measured at %s rad and may still be moving to %s rad" % (
+            joint,
+            "(not read)" if m is None else "%.6g" % m,
+            ", ".join("%.6g" % x for x in ([x for x in starts if x != m] or starts)),
+        )
         lo, hi = max(s - step for s in starts), min(s + step for s in starts)
         if lo > hi:
             self.refusals += 1
             raise ShimError(
                 SAFETY_REFUSED,
-                "%s is measured at %.6g rad and heading for %.6g rad: no first keyframe at"
-                " %.4f s is within its max velocity %.6g rad/s of both; nothing was sent to"
-                " NAOqi: give the first keyframe more time, or wait until the joint is there"
-                % (
-                    joint,
-                    starts[-1],
-                    starts[0],
-                    t,
-                    self.table.max_velocity[self.table.index[joint]],
-                ),
+                "%s: no first keyframe at %.4f s is within its max velocity %.6g rad/s of"
+                " all of them; nothing was sent to NAOqi: give the first keyframe more"
+                " time, or wait until the joint is there" % (where, t, self.table.max_velocity[i]),
             )
         if a < lo or a > hi:
             self._note(
                 changes,
                 joint,
                 "velocity",
-                "keyframe 0: %.6g rad at %.4f s is beyond max velocity %.6g rad/s from where"
-                " the joint is (%s rad)"
-                % (
-                    a,
-                    t,
-                    self.table.max_velocity[self.table.index[joint]],
-                    ", ".join("%.6g" % x for x in starts),
-                ),
+                "keyframe 0: %.6g rad at %.4f s is beyond max velocity %.6g rad/s from"
+                " where the joint may be (%s)" % (a, t, self.table.max_velocity[i], where),
             )
             a = _clip(a, lo, hi)
         return a
