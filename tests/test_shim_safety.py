@@ -257,6 +257,32 @@ def test_trajectories_are_clamped_in_position_velocity_and_coupled_range():
     assert times == [[0.1, 1.0], [0.5, 1.0]]
 
 
+def test_where_an_unanswered_call_may_take_a_joint_bounds_its_first_keyframe():
+    # HeadYaw measured at 0.1 rad, its last answered command 0.1, but a call that timed
+    # out may be taking it to 0.5: the first keyframe at 0.05 s (0.373 rad of reach)
+    # must be within reach of 0.1 and 0.5, so -0.2 becomes 0.5 - 0.373.
+    net = shim.SafetyNet(TABLE, "clamp")
+    yaw = TABLE.index["HeadYaw"]
+    base = list(NAO_V6.posture("StandInit"))
+    base[yaw] = 0.1
+    net.set_base(base, 0.0)
+    net.unanswered({"HeadYaw": [0.5]})
+    net.invalidate(["HeadYaw"])  # a re-read base keeps what the call may do
+    net.set_base(base, 0.0)
+    reach = NAO_V6.joint("HeadYaw").max_velocity * 0.05 * (1 - shim.safety.KEYFRAME_MARGIN)
+    saved = net.save()
+    lists, _ = net.check_trajectory(["HeadYaw"], [[-0.2]], [[0.05]], 0.0, {"HeadYaw": 0.1})
+    assert lists[0][0] == pytest.approx(0.5 - reach)
+    net.restore(saved)
+    with pytest.raises(shim.ShimError) as info:  # no keyframe at 0.02 s reaches both
+        net.check_trajectory(["HeadYaw"], [[0.1]], [[0.02]], 0.0, {"HeadYaw": 0.1})
+    assert info.value.type_name == "SafetyRefused"
+    assert "HeadYaw is measured at 0.1 rad and may still be moving to 0.5 rad" in str(info.value)
+    net.settled(["HeadYaw"])  # its motion was answered: nothing more to fear
+    lists, _ = net.check_trajectory(["HeadYaw"], [[0.1]], [[0.02]], 0.0, {"HeadYaw": 0.1})
+    assert lists == [[0.1]]
+
+
 def _head_path_excess(lists, times, base):
     """Worst excess [rad] of HeadPitch over the coupled table along linear keyframes."""
     c = NAO_V6.coupled[0]
