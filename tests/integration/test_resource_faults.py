@@ -44,7 +44,14 @@ def _received(mock_robot) -> np.ndarray:
 
 def _assert_ended_at_the_safe_posture(mock_robot, margin: float = 0.02) -> np.ndarray:
     safe = project_into_limits(NAO_V6.posture("StandInit"), SafetyConfig(margin=margin), NAO_V6)
-    received = _received(mock_robot)
+    # The commands are notifications: the last may still be on its way to the simulated
+    # NAO when the stream has ended (CI, under load: 1.35 mrad short, one message behind).
+    deadline = time.monotonic() + 5.0
+    while True:
+        received = _received(mock_robot)
+        if np.max(np.abs(received[-1] - safe)) < 1e-3 or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert np.max(np.abs(received[-1] - safe)) < 1e-3, "the robot was left mid-motion"
     assert mock_robot.getViolations(0) == []
     return received
