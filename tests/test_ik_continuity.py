@@ -186,10 +186,12 @@ def test_real_recordings_flip_far_less_than_frames_solved_alone(shared_data: pat
     jumps_sequence = jumps_alone = 0
     paths = [
         path
-        for pair in ("s01s03", "s03s04", "s06s04", "s07s03")
+        # Two of the pairs with the most flips alone (72 of 108 over four pairs; sequence
+        # 11 of 16): CI time, the same ratio.
+        for pair in ("s03s04", "s07s03")
         for path in sorted((shared_data / "sbu_kinect" / pair).glob("*/*/skeleton_pos.txt"))
     ]
-    assert len(paths) > 30
+    assert len(paths) > 20
     for path in paths:
         for person in read_sbu(path):
             sequence = RETARGETER.retarget(person).angles

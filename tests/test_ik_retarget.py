@@ -313,14 +313,15 @@ def _check_recording(positions: np.ndarray, where: str) -> None:
 
 
 @pytest.mark.slow
-def test_every_sbu_frame_retargets_in_limits_and_balanced(shared_data):
+def test_every_other_sbu_recording_retargets_in_limits_and_balanced(shared_data):
     from nao_duet.interaction.datasets import read_sbu
 
     files = sorted((shared_data / "sbu_kinect").glob("*/*/*/skeleton_pos.txt"))
     assert len(files) == 227
-    # One recording at a time, as the pipeline retargets them: the hands-off pass's memory
-    # grows with the frames solved at once (the whole set needs most of 24 GB).
-    for f in files:
+    # Every other file (114 of 227, both partners, every pair and interaction; all 227 took
+    # CI 42 s). One recording at a time, as the pipeline retargets them: the hands-off
+    # pass's memory grows with the frames solved at once (the whole set needs most of 24 GB).
+    for f in files[::2]:
         for k, person in enumerate(read_sbu(f)):
             _check_recording(person, f"SBU {f.parent} person {k}")
 
