@@ -179,6 +179,52 @@ def test_an_interpolation_from_a_joint_heading_for_an_unanswered_command(sim, st
     assert outcome == ("clamped" if policy == "clamp" else "refused")
 
 
+PITCH_LATE = -0.9
+"""RAnklePitch [rad] of a setAngles taken late: RAnkleRoll's range there ends at 0.158."""
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_command_while_its_pair_heads_for_an_unanswered_target(sim, start_shim, policy):
+    # A setAngles(RAnklePitch, -0.9) whose answer never came was taken late; then
+    # setAngles(RAnkleRoll, 0.35), in range at the last answered pitch. Before: the shim
+    # checked the roll only there, so the pair's targets left the table where the pitch
+    # was going (a coupled_position violation). The roll must be in range over every
+    # pitch the joint may still be moving to.
+    shim = start_shim("--call-timeout", "0.1", "--policy", policy)
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        before = motion.getAngles("RAnklePitch", True)[0]
+        motion.setAngles("RAnklePitch", before, 0.05)  # answered: the velocity reference
+        time.sleep(0.3)  # so that the step to -0.9 is within max velocity
+        sim.call(
+            "MockRobot.injectFault",
+            ["latency", {"seconds": 0.3, "methods": ["ALMotion.setAngles"]}],
+        )
+        with pytest.raises(RemoteError) as info:
+            motion.setAngles("RAnklePitch", PITCH_LATE, 0.05)
+        assert info.value.type_name == "TimeoutError"
+        sim.call("MockRobot.clearFaults", [])
+        wait_for(
+            lambda: motion.getAngles("RAnklePitch", True)[0] < before - 0.02,
+            what="RAnklePitch to move",
+        )
+        try:
+            motion.setAngles("RAnkleRoll", 0.35, 0.1)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            named = "RAnkleRoll" in exc.message and f"{PITCH_LATE:.6g}" in exc.message
+            outcome = "refused" if named else f"refused without naming it: {exc.message}"
+        clamps = session.call("Shim.getStatus")["clamps"]
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("RAnkleRoll", {}).get("coupled", 0) >= 1
+    else:
+        assert outcome == "refused"
+
+
 class _SlowKillAll:
     """The simulated NAO's backend, but NAOqi's answer to killAll comes 0.3 s late."""
 

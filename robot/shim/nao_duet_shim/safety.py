@@ -345,17 +345,33 @@ class SafetyNet(object):
             ds = [d] + (
                 [heading[c.dependent]] if c.dependent not in new and c.dependent in heading else []
             )
-            lo, hi = _range_over(c, table.lower[i], table.upper[i], min(xs), max(xs))
-            if lo > hi:  # no value fits all the way: where it will be
+            # ... and anywhere up to what an unanswered call may still take it to: the
+            # bounds are linear between breakpoints, so the range's ends are enough.
+            x_pending = self._pending_of(c.independent, new)
+            d_pending = self._pending_of(c.dependent, new)
+            lo, hi = _range_over(
+                c, table.lower[i], table.upper[i], min(xs + x_pending), max(xs + x_pending)
+            )
+            if lo > hi:  # no value fits all the way: where it will be (else refused below)
                 x = xs[-1]
                 lo, hi = _range_over(c, table.lower[i], table.upper[i], x, x)
+            ds += d_pending
             if any(v < lo or v > hi for v in ds):
-                d = ds[-1]
+                d = [v for v in ds if v < lo or v > hi][-1]
                 self._note(
                     changes,
                     c.dependent,
                     "coupled",
-                    "%.6g rad outside [%.6g, %.6g] at %s %.6g rad" % (d, lo, hi, c.independent, x),
+                    "%.6g rad outside [%.6g, %.6g] at %s %.6g rad%s"
+                    % (
+                        d,
+                        lo,
+                        hi,
+                        c.independent,
+                        x,
+                        self._still_moving(c.independent, x_pending)
+                        + self._still_moving(c.dependent, d_pending),
+                    ),
                 )
                 if c.dependent not in new:
                     out_joints.append(c.dependent)
@@ -391,6 +407,20 @@ class SafetyNet(object):
                 self._slack[i] = hip_slack
                 self._pending[i] = None
         return out_joints, [new[j] for j in out_joints]
+
+    def _pending_of(self, joint, new):
+        """The ends [rad] of what unanswered calls may still take ``joint`` to, unless
+        this command moves it (NAOqi's new target replaces them)."""
+        pending = self._pending[self.table.index[joint]]
+        return [] if joint in new or pending is None else list(pending)
+
+    def _still_moving(self, joint, pending):
+        if not pending:
+            return ""
+        return " (%s may still be moving to %s rad: a call whose answer never came)" % (
+            joint,
+            " to ".join("%.6g" % v for v in sorted(set(pending))),
+        )
 
     def _keep_coupled_paths(self, new, changes, measured, now, check_velocity):
         """Shorten a step whose motion from where the joints are may leave a coupled range.
@@ -430,7 +460,8 @@ class SafetyNet(object):
             if _box_violation(c, lo_d, hi_d, x0, d0, x0, d0) is not None:
                 continue  # starting outside (a measured base): the way back is the target
             start = [(x0, d0)]
-            if c.independent in measured and c.dependent in measured:
+            was_read = c.independent in measured and c.dependent in measured
+            if was_read:
                 xm = _clip(measured[c.independent], table.lower[xi], table.upper[xi])
                 lo, hi = c.bounds(xm)
                 dm = _clip(measured[c.dependent], max(lo, lo_d), min(hi, hi_d))
@@ -439,6 +470,12 @@ class SafetyNet(object):
                 # dropping it would let a long step through while the joints are still
                 # far behind. The pair then only goes on to the last command.
                 start.append((xm, dm))
+            # Where unanswered calls may still take either joint (:meth:`unanswered`): the
+            # pair may be anywhere on the way there when this step starts.
+            for xp in self._pending[xi] or ():
+                start.append((xp, d0))
+            for dp in self._pending[i] or ():
+                start.append((x0, dp))
 
             def leaves(x, d, c=c, lo_d=lo_d, hi_d=hi_d, start=start):
                 return _hull_violation(c, lo_d, hi_d, start + [(x, d)])
@@ -517,7 +554,7 @@ class SafetyNet(object):
                 )
             else:
                 since = ""
-                if len(start) > 1:
+                if was_read:
                     since = " (measured at %s %.6g, %s %.6g)" % (
                         c.independent,
                         start[1][0],
@@ -723,6 +760,11 @@ class SafetyNet(object):
                 continue
             xs, ds = self._where(c.independent, new), self._where(c.dependent, new)
             i = index[c.dependent]
+            ds += self._pending_of(c.dependent, new)
+            x_pending = self._pending_of(c.independent, new)
+            if x_pending:  # anywhere up to them: their ends and the breakpoints between
+                a, b = min(xs + x_pending), max(xs + x_pending)
+                xs += x_pending + [p for p in c.breakpoints if a < p < b]
             for x in xs:
                 lo, hi = c.bounds(x)
                 lo, hi = max(lo, table.lower[i]), min(hi, table.upper[i])
