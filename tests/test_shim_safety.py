@@ -283,6 +283,58 @@ def test_where_an_unanswered_call_may_take_a_joint_bounds_its_first_keyframe():
     assert lists == [[0.1]]
 
 
+def _bound_over(pair, x0, x1, side):
+    """The tightest ``side`` (0 lower, 1 upper) bound [rad] of ``pair``'s dependent for
+    every independent angle between ``x0`` and ``x1``, on a fine grid."""
+    c = NAO_V6.coupled[pair]
+    bounds = c.bounds(np.linspace(min(x0, x1), max(x0, x1), 20001))
+    return float(np.max(bounds[0]) if side == 0 else np.min(bounds[1]))
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_target_holds_wherever_an_unanswered_call_may_take_its_pair(policy):
+    # HeadYaw's last answered command is -0.2 rad; a call that timed out may take it to
+    # 1.6. HeadPitch 0.21 is in range at both (up to 0.47 and 0.217) but not at 1.527,
+    # a breakpoint between them, where the table ends at 0.200.
+    net = shim.SafetyNet(TABLE, policy)
+    base = list(NAO_V6.posture("StandInit"))
+    base[TABLE.index["HeadYaw"]], base[TABLE.index["HeadPitch"]] = -0.2, 0.0
+    net.set_base(base, 0.0)
+    net.unanswered({"HeadYaw": [1.6]})
+    if policy == "refuse":
+        with pytest.raises(shim.ShimError) as info:
+            net.check_targets(["HeadPitch"], [0.21], 1.0)
+        assert info.value.type_name == "SafetyRefused"
+        assert "HeadPitch: 0.21 rad outside" in str(info.value)
+        assert "HeadYaw may still be moving to 1.6 rad" in str(info.value)
+        return
+    joints, values = net.check_targets(["HeadPitch"], [0.21], 1.0)
+    assert joints == ["HeadPitch"]
+    assert _bound_over(0, -0.2, 1.6, 1) == pytest.approx(0.200015, abs=1e-4)
+    assert values[0] <= 0.200015  # the table's HeadPitch maximum at HeadYaw 1.526988
+    net.settled(["HeadYaw"])  # its motion was answered: only where it is counts
+    assert net.check_targets(["HeadPitch"], [0.21], 2.0) == (["HeadPitch"], [0.21])
+
+
+def test_a_step_waits_for_a_dependent_an_unanswered_call_may_still_move():
+    # RAnkleRoll's last answered command is 0, but a call that timed out may take it to
+    # 0.35; RAnklePitch 0 -> -0.9, where the roll may reach only 0.158. The roll is sent
+    # into range at once, and the pitch only goes as far as the roll, wherever it is
+    # between 0 and 0.35, stays in range all the way (the pair's motion box).
+    net = shim.SafetyNet(TABLE, "clamp")
+    pitch, roll = TABLE.index["RAnklePitch"], TABLE.index["RAnkleRoll"]
+    base = list(NAO_V6.posture("StandInit"))
+    base[pitch], base[roll] = 0.0, 0.0
+    net.set_base(base, 0.0)
+    net.unanswered({"RAnkleRoll": [0.35]})
+    joints, values = net.check_targets(["RAnklePitch"], [-0.9], 1.0)
+    sent = dict(zip(joints, values, strict=True))
+    assert sent["RAnkleRoll"] <= _bound_over(2, 0.0, -0.9, 1) == pytest.approx(0.157625, abs=1e-6)
+    assert -0.9 < sent["RAnklePitch"] < -0.7
+    assert 0.35 <= _bound_over(2, 0.0, sent["RAnklePitch"], 1)
+    assert net.clamps["RAnkleRoll"]["coupled"] >= 1
+
+
 def _head_path_excess(lists, times, base):
     """Worst excess [rad] of HeadPitch over the coupled table along linear keyframes."""
     c = NAO_V6.coupled[0]

@@ -270,6 +270,10 @@ class SafetyNet(object):
                 (:meth:`Gateway.measured_pairs`), or None: where the joints may really
                 be, for the pairs' motion boxes.
 
+        An uncommanded joint of a coupled pair may still be heading for a running
+        motion's target or anywhere up to what an unanswered call may take it to: the
+        other joint is clamped into the range valid over all of it (or refused, naming it).
+
         Returns:
             ``(joints, values)`` to forward; a coupled joint whose range the command
             moved may be added.
@@ -739,7 +743,8 @@ class SafetyNet(object):
     def _verify_targets(self, new, out_joints, now, check_velocity):
         """The last word before NAOqi: every target in range, within its velocity window,
         and every coupled pair in its table where the joints will be (the commanded
-        values, else the last commands and where a running motion takes them).
+        values, else the last commands, where a running motion takes them and anywhere
+        up to what an unanswered call may still take them to).
 
         Raises:
             ShimError: ``SafetyRefused`` (the clamps above could not make it so).
