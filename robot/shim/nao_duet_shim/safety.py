@@ -359,16 +359,16 @@ class SafetyNet(object):
             if lo > hi:  # no value fits all the way: where it will be (else refused below)
                 x = xs[-1]
                 lo, hi = _range_over(c, table.lower[i], table.upper[i], x, x)
-            ds += d_pending
+            ds = ds[:1] + d_pending + ds[1:]  # a running motion's target stays last
             if any(v < lo or v > hi for v in ds):
-                d = [v for v in ds if v < lo or v > hi][-1]
+                d = ds[-1]  # where it will be, clamped
                 self._note(
                     changes,
                     c.dependent,
                     "coupled",
                     "%.6g rad outside [%.6g, %.6g] at %s %.6g rad%s"
                     % (
-                        d,
+                        [v for v in ds if v < lo or v > hi][-1],
                         lo,
                         hi,
                         c.independent,
