@@ -444,28 +444,8 @@ class SimulatedNao:
             self._apply_call_faults(method)
         self._tls.call = (seq, arrival, method)
         if method in _COMMAND_METHODS:
-            self._catch_up()
             self._last_command_seq = seq  # what drives the motion the tick thread watches
         return self._impl[method](*params)
-
-    def _catch_up(self) -> None:
-        """Bring the simulated motion up to now before a new command takes over.
-
-        A real NAO's motion board moves every cycle whatever its clients do; this tick
-        thread shares a process (and the interpreter lock) with servers and clients, so
-        under load it can miss cycles while several commands arrive, and its next tick
-        would then head from where the joints were to the newest command only, a path no
-        command asked for. Moving first toward the command in force makes each command
-        start from where the real robot would be. Only while the tick thread runs (a
-        test that ticks by hand keeps its own schedule)."""
-        if self._thread is None or threading.current_thread() is self._thread:
-            return
-        with self._lock:
-            if self.clock() > self._last_tick:
-                try:
-                    self.tick()
-                except Exception as exc:  # recorded as the tick thread records it
-                    self._record_tick_failure(exc)
 
     def _apply_call_faults(self, method: str) -> None:
         f = self.faults
