@@ -60,10 +60,12 @@ def py27() -> list[str]:
 
 @pytest.fixture
 def sim():
-    """A kinematic simulated NAO on loopback (its own record: ``MockRobot.*``)."""
+    """A kinematic simulated NAO on loopback (its own record: ``MockRobot.*``), its motion
+    brought up to each command's arrival (``catch_up``: the shim's bypass tests need a
+    joint that keeps moving between a read and the next command, as on a real NAO)."""
     from nao_duet.robot.mock.simulator import SimulatedNao
 
-    nao = SimulatedNao().start()
+    nao = SimulatedNao(catch_up=True).start()
     yield nao
     nao.stop()
 

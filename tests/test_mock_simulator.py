@@ -250,6 +250,26 @@ def test_the_tick_thread_records_joints_leaving_a_coupled_table(tmp_path):
         nao.stop()
 
 
+def test_each_command_starts_from_where_the_motion_had_got_to_with_a_late_tick_thread():
+    # A tick thread starved for cycles (it shares the interpreter with servers and
+    # clients) once moved the joints only at its next tick, from where they had been to
+    # the newest command: a path no command asked for (a shim fuzz under load saw
+    # HeadPitch leave its table between commands). Here the thread ticks once a second.
+    import time
+
+    nao = SimulatedNao(cycle=1.0, catch_up=True).start()
+    try:
+        nao.call("ALMotion.setStiffnesses", ["Head", 1.0])
+        for k in range(1, 11):  # 0.05 rad per 12 ms: 4.2 rad/s, below HeadYaw's speed
+            nao.call("ALMotion.setAngles", ["HeadYaw", 0.05 * k, 1.0])
+            time.sleep(0.012)
+        # Each command moved the head on toward the one before it, as a real robot's
+        # motion board does every cycle; the thread's own tick is still to come.
+        assert sensed(nao, "HeadYaw") >= 0.40
+    finally:
+        nao.stop()
+
+
 def _with_a_broken_tick(monkeypatch) -> tuple[SimulatedNao, list[int]]:
     """A simulated NAO whose every tick raises; the list counts the ticks."""
     nao, ticks = SimulatedNao(cycle=CYCLE), []

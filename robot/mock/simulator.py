@@ -186,6 +186,8 @@ class SimulatedNao:
         body: what moves the joints each cycle (:mod:`nao_duet.robot.mock.body`): the
             default :class:`~nao_duet.robot.mock.body.KinematicBody`, or a
             :class:`~nao_duet.robot.mock.physics.PhysicsBody`.
+        catch_up: bring the motion up to each motion command's arrival first, as a real
+            motion board moves every cycle (:meth:`_catch_up`).
     """
 
     def __init__(
@@ -199,6 +201,7 @@ class SimulatedNao:
         log_capacity: int = 100_000,
         initial_posture: str = "StandInit",
         body: Body | None = None,
+        catch_up: bool = False,
     ) -> None:
         if not (math.isfinite(cycle) and cycle > 0):
             raise ValueError(f"cycle must be > 0 s, got {cycle}")
@@ -208,6 +211,7 @@ class SimulatedNao:
         self.table = table
         self.clock = clock
         self.velocity_tolerance = float(velocity_tolerance)
+        self.catch_up = bool(catch_up)
         self.body: Body = KinematicBody(table) if body is None else body
         n = len(table.names)
         self._n = n
@@ -444,8 +448,34 @@ class SimulatedNao:
             self._apply_call_faults(method)
         self._tls.call = (seq, arrival, method)
         if method in _COMMAND_METHODS:
+            self._catch_up()
             self._last_command_seq = seq  # what drives the motion the tick thread watches
         return self._impl[method](*params)
+
+    def _catch_up(self) -> None:
+        """Bring the simulated motion up to now before a new command takes over.
+
+        A real NAO's motion board moves every cycle whatever its clients do; this tick
+        thread shares a process (and the interpreter lock) with servers and clients, so
+        under load it can miss cycles while several commands arrive, and its next tick
+        would then head from where the joints were to the newest command only, a path no
+        command asked for. Moving first toward the command in force makes each command
+        start from where the real robot would be. Only with ``catch_up`` and while the
+        tick thread runs (a test that ticks by hand keeps its own schedule).
+
+        Off by default: with it, the shim fuzz still finds the shim's open defects
+        (docs/results-shim.md, "Where a joint may still be going"); the shim's bypass
+        tests run with it on."""
+        if not self.catch_up or self._thread is None:
+            return
+        if threading.current_thread() is self._thread:
+            return
+        with self._lock:
+            if self.clock() > self._last_tick:
+                try:
+                    self.tick()
+                except Exception as exc:  # recorded as the tick thread records it
+                    self._record_tick_failure(exc)
 
     def _apply_call_faults(self, method: str) -> None:
         f = self.faults
