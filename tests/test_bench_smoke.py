@@ -148,3 +148,32 @@ def test_the_physics_benchmark_times_both_bodies_and_the_robot_stands():
     record = report["physics_record"]
     assert record["fall"] is None and record["self_contacts"] == {}
     assert record["simulated_s"] == pytest.approx(1.0, abs=0.02)
+
+
+def test_the_speed_ceiling_benchmark_bounds_what_an_answer_can_time(shared_data):
+    report = _run("speed_ceiling.py", "--cases", "sbu/kicking", "--data", str(shared_data))
+    case = report["sbu/kicking"]
+    smooth = [case[f"smooth_self_sigma_{s}"] for s in (1, 2, 3, 5)]
+    assert all(0.0 < v <= 1.0 for v in smooth)
+    assert smooth == sorted(smooth, reverse=True)  # more smoothing keeps less of the curve
+    predictors = [v for k, v in case.items() if k.startswith(("ridge_", "progress_"))]
+    assert all(-1.0 <= v <= 1.0 for v in predictors)
+    assert case["best_causal_predictor"] == max(predictors)
+    untimed = case["untimed_motion"]
+    assert untimed[0]["gain"] == 0.0 and untimed[0]["amplitude"] < 1e-9  # the mean pose
+    assert math.isclose(untimed[0]["mpjpe_vs_mean_pose"], 1.0)
+    # Untimed movement moves more and costs more as its gain grows.
+    assert [u["amplitude"] for u in untimed] == sorted(u["amplitude"] for u in untimed)
+    assert [u["mpjpe_mm"] for u in untimed] == sorted(u["mpjpe_mm"] for u in untimed)
+
+
+def test_the_speed_ceiling_benchmark_names_a_missing_data_folder(tmp_path):
+    done = subprocess.run(
+        [sys.executable, str(REPO / "bench" / "speed_ceiling.py"), "--data", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
+    assert done.returncode == 2
+    assert "MANIFEST.tsv" in json.loads(done.stdout)["error"]

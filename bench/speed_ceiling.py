@@ -1,0 +1,207 @@
+"""How much of the defender's movement can a causal answer time? Issue 19's speed target.
+
+The speed correlation of any answer is the correlation of its joint speed, a causal
+function of the attacker's past, with the recorded defender's. So a model fitted only to
+predict the defender's speed from the attacker's past bounds what an answer can reach.
+This bench measures such predictors on the folds of ``bench/responsive.py`` (SBU every
+participant held out; K3HI 5 folds by source), pooled as ``evaluate`` pools the speed
+correlation (within-recording deviations, summed over recordings):
+
+* ``smooth_self_sigma_<k>``: the defender's own speed against its Gaussian smoothing
+  (sigma k frames, not causal): how much of the curve is slow enough for a smooth answer;
+* ``attacker_speed_lag_<k>``: the attacker's speed (smoothed, sigma 2 frames) k frames
+  earlier;
+* ``progress_template``: the training defenders' normalised speed by attack progress (the
+  response layer's progress, 24 bins to twice the median attack);
+* ``ridge_<target>_lambda_<l>``: ridge on progress and time bins, the attacker's speed at
+  7 lags, its hands', feet's and head's speeds at 3 lags, the partners' torso distance;
+  target the defender's speed, each recording normalised (``norm``) or only centred
+  (``raw``).
+
+And what untimed movement costs in MPJPE (``untimed_motion``): the training mean pose plus
+``gain`` times another training defender's own deviation from its mean, aligned by time
+since the start: MPJPE over the mean pose's, amplitude, speed correlation.
+
+Prints one JSON document (about a minute for the four cases).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from nao_duet.interaction.bodyframe import to_body_frame  # noqa: E402
+from nao_duet.interaction.datasets import load_dataset  # noqa: E402
+from nao_duet.interaction.evaluate import per_frame_mpjpe_mm  # noqa: E402
+from nao_duet.interaction.layouts import HUMAN_INDEX  # noqa: E402
+from nao_duet.interaction.responsiveness import (  # noqa: E402
+    figures,
+    joint_speed,
+    recording_terms,
+)
+from scipy.ndimage import gaussian_filter1d  # noqa: E402
+
+DEFAULT_DATA = REPO / ".." / "shared" / "data"
+CASES = ("sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking")
+TORSO = HUMAN_INDEX["torso"]
+GROUPS = [
+    [i for name, i in HUMAN_INDEX.items() if part in name] for part in ("hand", "foot", "head")
+]
+
+
+def folds(recordings):
+    """(train indices, test indices) per held-out participant, or 5 folds by source."""
+    if all(r.participants for r in recordings):
+        for p in sorted({p for r in recordings for p in r.participants}):
+            test = [i for i, r in enumerate(recordings) if p in r.participants]
+            train = [i for i, r in enumerate(recordings) if p not in r.participants]
+            if test and train:
+                yield train, test
+    else:
+        order = sorted(range(len(recordings)), key=lambda i: recordings[i].source)
+        for k in range(5):
+            yield [i for j, i in enumerate(order) if j % 5 != k], order[k::5]
+
+
+def pooled(pairs) -> float:
+    """Within-recording correlation of every (answer, recorded) speed pair, pooled."""
+    sxy = sxx = syy = 0.0
+    for x, y in pairs:
+        x, y = x - x.mean(), y - y.mean()
+        sxy, sxx, syy = sxy + x @ y, sxx + x @ x, syy + y @ y
+    return float(sxy / np.sqrt(sxx * syy))
+
+
+def ema(x: np.ndarray, alpha: float) -> np.ndarray:
+    out, acc = np.empty_like(x), x[0]
+    for t, v in enumerate(x):
+        acc = alpha * v + (1 - alpha) * acc
+        out[t] = acc
+    return out
+
+
+def lagged(x: np.ndarray, lag: int) -> np.ndarray:
+    return np.concatenate([np.full(lag, x[0]), x[: x.size - lag]]) if lag else x
+
+
+def bins(progress: np.ndarray, median: float, count: int = 24) -> np.ndarray:
+    return np.clip((progress / median * count / 2).astype(int), 0, count - 1)
+
+
+def features(speed, median, groups, distance):
+    """Causal features of one recording, (T - 1, F)."""
+    n = speed.size
+    progress = np.concatenate([[0.0], np.cumsum(speed)])[:-1]
+    columns = [np.eye(36)[np.clip((progress / median * 12).astype(int), 0, 35)]]
+    columns.append(np.eye(25)[np.clip(np.arange(n) // 3, 0, 24)])
+    smooth = ema(speed, 0.4)
+    columns += [lagged(smooth, lag)[:, None] for lag in range(0, 19, 3)]
+    for g in groups:
+        columns += [lagged(ema(g, 0.4), lag)[:, None] for lag in (0, 6, 12)]
+    columns += [distance[:n, None], np.ones((n, 1))]
+    return np.concatenate(columns, axis=1)
+
+
+def run_case(data: pathlib.Path, case: str) -> dict:
+    dataset, interaction = case.split("/")
+    recs = load_dataset(data, interaction, [dataset])
+    fps = recs[0].fps
+    reactor = [to_body_frame(r.reactor) for r in recs]
+    reactor = [p - p[:, TORSO : TORSO + 1] for p in reactor]
+    actor = [to_body_frame(r.actor) for r in recs]
+    s = [joint_speed(p, fps) for p in reactor]
+    a = [joint_speed(p, fps) for p in actor]
+    g = [
+        [np.linalg.norm(np.diff(p[:, grp], axis=0), axis=-1).mean(axis=1) * fps for grp in GROUPS]
+        for p in actor
+    ]
+    d = [np.linalg.norm(r.actor[1:, TORSO] - r.reactor[1:, TORSO], axis=-1) for r in recs]
+    progress = [np.concatenate([[0.0], np.cumsum(x)])[:-1] for x in a]
+    out: dict = {"recordings": len(recs), "frames_median": int(np.median([x.size for x in s]))}
+    for sigma in (1, 2, 3, 5):
+        out[f"smooth_self_sigma_{sigma}"] = pooled([(gaussian_filter1d(y, sigma), y) for y in s])
+    for lag in (0, 3, 6, 9, 12):
+        out[f"attacker_speed_lag_{lag}"] = pooled(
+            [(lagged(gaussian_filter1d(x, 2), lag), y) for x, y in zip(a, s, strict=True)]
+        )
+    pairs = []
+    for train, test in folds(recs):
+        median = float(np.median([progress[i][-1] for i in train]))
+        total, count = np.zeros(24), np.zeros(24)
+        for i in train:
+            b = bins(progress[i], median)
+            np.add.at(total, b, (s[i] - s[i].mean()) / (s[i].std() + 1e-9))
+            np.add.at(count, b, 1)
+        template = total / np.maximum(count, 1)
+        pairs += [(template[bins(progress[i], median)], s[i]) for i in test]
+    out["progress_template"] = pooled(pairs)
+    for target in ("norm", "raw"):
+        for lam in (1.0, 10.0, 100.0, 1000.0):
+            pairs = []
+            for train, test in folds(recs):
+                median = float(np.median([progress[i][-1] for i in train]))
+                x = np.concatenate([features(a[i], median, g[i], d[i]) for i in train])
+                y = np.concatenate(
+                    [
+                        (s[i] - s[i].mean()) / ((s[i].std() + 1e-9) if target == "norm" else 1)
+                        for i in train
+                    ]
+                )
+                w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ y)
+                pairs += [(features(a[i], median, g[i], d[i]) @ w, s[i]) for i in test]
+            out[f"ridge_{target}_lambda_{lam:g}"] = pooled(pairs)
+    best = max(v for k, v in out.items() if k.startswith(("ridge", "progress")))
+    out["best_causal_predictor"] = best
+    rng = np.random.default_rng(0)
+    untimed = []
+    base = None
+    for gain in (0.0, 0.5, 0.7, 1.0):
+        err_sum = err_count = 0.0
+        terms = []
+        for train, test in folds(recs):
+            mean = np.concatenate([reactor[i] for i in train]).mean(axis=0)
+            for i in test:
+                other = reactor[train[rng.integers(len(train))]]
+                index = np.minimum(np.arange(reactor[i].shape[0]), other.shape[0] - 1)
+                answer = mean + gain * (other - other.mean(axis=0))[index]
+                e = per_frame_mpjpe_mm(answer, recs[i].reactor)
+                err_sum, err_count = err_sum + e.sum(), err_count + e.size
+                terms.append(recording_terms(answer, recs[i].reactor, recs[i].actor, fps))
+        mpjpe = err_sum / err_count
+        base = mpjpe if base is None else base
+        f = figures(terms)
+        untimed.append(
+            {
+                "gain": gain,
+                "mpjpe_mm": mpjpe,
+                "mpjpe_vs_mean_pose": mpjpe / base,
+                "amplitude": f["amplitude"],
+                "speed_corr": f["speed_corr"],
+            }
+        )
+    out["untimed_motion"] = untimed
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=pathlib.Path, default=DEFAULT_DATA)
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    args = parser.parse_args(argv)
+    if not (args.data / "MANIFEST.tsv").is_file():
+        print(json.dumps({"error": f"no dataset folder with MANIFEST.tsv at {args.data}"}))
+        return 2
+    report = {case: run_case(args.data, case) for case in args.cases}
+    print(json.dumps(report, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
