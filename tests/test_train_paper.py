@@ -74,7 +74,7 @@ def test_saying_what_the_paper_model_has_anyway_is_no_conflict(tmp_path):
         "--trainer",
         "br",
         "--time-limit",
-        "20",
+        "3",  # a guard only: what is checked is that the options are taken
     )
     assert code == 0 and load_model(out).config.mirror is False
 

@@ -2,8 +2,8 @@
 
 The dry run's configuration, trained on ``../shared/data`` (SBU and K3HI, punching and
 kicking; the package's default posture-space variance for recorded data), answers a
-held-out recorded attack in robot and character mode (two seeds in character mode, one in
-robot mode), streamed through
+held-out recorded attack in robot and character mode (seed 0; seed 1 for character mode's
+kicks), streamed through
 the whole safety chain (the balance and self-collision stage on, as by default) to a
 physics-backed NAO in another process. Each run must leave a record with no fall, the
 centre of pressure at least 10 mm inside the sole outline at every instant, no lift-off,
@@ -36,10 +36,9 @@ RUNS = [
     for dataset in ("sbu", "k3hi")
     for interaction in ("punching", "kicking")
     for mode in ("robot", "character")
-    # Two seeds where a run is quick (character mode); robot mode's first retargets every
-    # training demonstration, and one seed of it keeps CI under 20 minutes (the bench runs
-    # more: bench/guard_physics.py --runs all --seeds 0,1).
-    for seed in ((0, 1) if mode == "character" else (0,))
+    # One seed a run, the second in character mode's kicks, to keep CI under 20 minutes
+    # (the bench runs every case under both: bench/guard_physics.py --runs all --seeds 0,1).
+    for seed in ((1,) if (mode, interaction) == ("character", "kicking") else (0,))
 ]
 QUICK = [
     "model.variance=0.9",
