@@ -18,6 +18,9 @@ correlation (within-recording deviations, summed over recordings):
   target the defender's speed, each recording normalised (``norm``) or only centred
   (``raw``).
 
+The best of these (``best_causal_predictor``, with its name and a 95 % bootstrap interval
+over recordings) is chosen on the test folds themselves, so it is an optimistic figure.
+
 And what untimed movement costs in MPJPE (``untimed_motion``): the training mean pose plus
 ``gain`` times another training defender's own deviation from its mean, aligned by time
 since the start: MPJPE over the mean pose's, amplitude, speed correlation.
@@ -70,13 +73,28 @@ def folds(recordings):
             yield [i for j, i in enumerate(order) if j % 5 != k], order[k::5]
 
 
-def pooled(pairs) -> float:
-    """Within-recording correlation of every (answer, recorded) speed pair, pooled."""
-    sxy = sxx = syy = 0.0
+def _sums(pairs) -> np.ndarray:
+    """Per recording, the centred sums (sxy, sxx, syy) of an (answer, recorded) pair."""
+    out = []
     for x, y in pairs:
         x, y = x - x.mean(), y - y.mean()
-        sxy, sxx, syy = sxy + x @ y, sxx + x @ x, syy + y @ y
+        out.append((x @ y, x @ x, y @ y))
+    return np.array(out)
+
+
+def pooled(pairs) -> float:
+    """Within-recording correlation of every (answer, recorded) speed pair, pooled."""
+    sxy, sxx, syy = _sums(pairs).sum(axis=0)
     return float(sxy / np.sqrt(sxx * syy))
+
+
+def interval(pairs, draws: int = 2000) -> list[float]:
+    """95 % bootstrap interval of :func:`pooled`, recordings resampled (as evaluate's)."""
+    sums = _sums(pairs)
+    pick = np.random.default_rng(0).integers(0, len(sums), size=(draws, len(sums)))
+    drawn = sums[pick].sum(axis=1)
+    values = drawn[:, 0] / np.sqrt(drawn[:, 1] * drawn[:, 2])
+    return [float(v) for v in np.percentile(values, [2.5, 97.5])]
 
 
 def ema(x: np.ndarray, alpha: float) -> np.ndarray:
@@ -142,6 +160,7 @@ def run_case(data: pathlib.Path, case: str) -> dict:
         template = total / np.maximum(count, 1)
         pairs += [(template[bins(progress[i], median)], s[i]) for i in test]
     out["progress_template"] = pooled(pairs)
+    kept = {"progress_template": interval(pairs)}
     for target in ("norm", "raw"):
         for lam in (1.0, 10.0, 100.0, 1000.0):
             pairs = []
@@ -157,8 +176,11 @@ def run_case(data: pathlib.Path, case: str) -> dict:
                 w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ y)
                 pairs += [(features(a[i], median, g[i], d[i]) @ w, s[i]) for i in test]
             out[f"ridge_{target}_lambda_{lam:g}"] = pooled(pairs)
-    best = max(v for k, v in out.items() if k.startswith(("ridge", "progress")))
-    out["best_causal_predictor"] = best
+            kept[f"ridge_{target}_lambda_{lam:g}"] = interval(pairs)
+    best = max(kept, key=out.get)
+    out["best_causal_predictor"] = out[best]
+    out["best_causal_predictor_name"] = best
+    out["best_causal_predictor_ci95"] = kept[best]
     rng = np.random.default_rng(0)
     untimed = []
     base = None
