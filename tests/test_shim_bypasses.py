@@ -19,7 +19,7 @@ from nao_duet.robot.joints import NAO_V6
 from nao_duet.robot.session import Session
 from nao_duet.robot.shim import SHIM_PROGRAM
 from nao_duet.robot.shim.harness import shim_url
-from threads import wait_for
+from threads import HANG_GUARD_S, in_thread, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -290,6 +290,150 @@ def test_an_interpolation_after_a_posture_whose_answer_never_came(sim, start_shi
         clamps = session.call("Shim.getStatus")["clamps"]
     assert violations(sim) == []
     assert clamps.get("LShoulderPitch", {}).get("velocity") == 1
+
+
+def _head_pitch_outcome(session, pitch: float, fraction: float) -> str:
+    """``setAngles(HeadPitch, pitch, fraction)``: how the shim answered it."""
+    try:
+        session.service("ALMotion").setAngles("HeadPitch", pitch, fraction)
+    except RemoteError as exc:
+        assert exc.type_name == "SafetyRefused", exc
+        return "refused" if "HeadPitch" in exc.message else f"refused: {exc.message}"
+    clamps = session.call("Shim.getStatus")["clamps"]
+    return "clamped" if clamps.get("HeadPitch", {}).get("coupled", 0) >= 1 else "forwarded"
+
+
+LIMP_YAW = 1.631
+"""HeadYaw [rad] an interpolation leaves as NAOqi's target while the head is limp: the
+HeadPitch table ends at 0.224 there and at 0.200 at 1.527, on the way."""
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_command_beside_a_limp_joint_that_keeps_its_interpolation_target(
+    sim, start_shim, policy
+):
+    # The head limp (allowed), then angleInterpolation(HeadYaw, 1.631): answered, but the
+    # joint stayed at 0 and NAOqi keeps 1.631 as its target, where it goes once stiff
+    # again. Before: the shim re-read the base at the motion's end, took the measured 0
+    # for where the yaw is and heads, and let HeadPitch 0.3 through, where the table at
+    # the yaw's target ends at 0.224 (a coupled_position violation; the fuzz with the
+    # catch-up on, about 1 run in 16).
+    shim = start_shim("--policy", policy)
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.setStiffnesses("Head", 0.0)
+        motion.angleInterpolation("HeadYaw", [LIMP_YAW], [0.5], True)
+        assert abs(motion.getAngles("HeadYaw", True)[0]) < 0.01  # limp: it never moved
+        outcome = _head_pitch_outcome(session, 0.3, 0.1)
+        motion.setStiffnesses("Head", 1.0)  # the yaw now goes on to its target
+        wait_for(
+            lambda: motion.getAngles("HeadYaw", True)[0] > LIMP_YAW - 1e-3,
+            what="HeadYaw to reach its target",
+        )
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == ("clamped" if policy == "clamp" else "refused")
+
+
+def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_limp(
+    sim, start_shim
+):
+    # The left arm limp, angleInterpolation(LElbowRoll, -1.5): answered, the joint still
+    # where it was; stiff again, it goes on to -1.5. Before: the shim took only the
+    # measured angle for where the joint is, so a first keyframe just reachable from
+    # there, away from -1.5, went through too fast (the fuzz over qi: LElbowRoll
+    # keyframe 0 at 7.61 rad/s against 6.47, 3 runs in 12).
+    shim = start_shim()
+    speed = NAO_V6.joint("LElbowRoll").max_velocity
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        start = motion.getAngles("LElbowRoll", True)[0]
+        motion.setStiffnesses("LArm", 0.0)
+        motion.angleInterpolation("LElbowRoll", [-1.5], [0.5], True)
+        motion.setStiffnesses("LArm", 1.0)
+        wait_for(
+            lambda: motion.getAngles("LElbowRoll", True)[0] < start - 0.05,
+            what="LElbowRoll to move",
+        )
+        measured = motion.getAngles("LElbowRoll", True)[0]
+        first = measured + speed * 0.05 * (1 - 1e-5)  # away from -1.5
+        try:
+            motion.angleInterpolation("LElbowRoll", [first], [0.05], True)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused" if "may still be moving to -1.5 rad" in exc.message else exc.message
+        clamps = session.call("Shim.getStatus")["clamps"]
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == "refused" or clamps.get("LElbowRoll", {}).get("velocity") == 1
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_command_while_its_pair_runs_through_keyframes_beyond_its_last(
+    sim, start_shim, policy
+):
+    # Another client's angleInterpolation(HeadYaw, [1.527, 0.0]) runs; HeadPitch 0.4 is
+    # in range where the yaw is measured and at its last keyframe (0.515 at 0), not at
+    # the first (0.200). Before: the shim knew only the last keyframe, and the pitch went
+    # to 0.4 while the yaw went on to 1.527 (a coupled_motion violation).
+    shim = start_shim("--policy", policy)
+    with connect(shim) as session, connect(shim) as other:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.setAngles("HeadPitch", 0.0, 1.0)
+        time.sleep(0.3)  # so that the pitch step is within max velocity
+        thread, box = in_thread(
+            lambda: other.service("ALMotion").angleInterpolation(
+                "HeadYaw", [1.527, 0.0], [0.4, 0.8], True
+            )
+        )
+        wait_for(lambda: shim.gateway.safety.busy, what="the interpolation to start")
+        outcome = _head_pitch_outcome(session, 0.4, 1.0)
+        thread.join(HANG_GUARD_S)
+        assert "error" not in box, box
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == ("clamped" if policy == "clamp" else "refused")
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_step_after_an_unanswered_command_is_checked_from_it_too(sim, start_shim, policy):
+    # setAngles(HeadYaw, 2.0) whose answer never came (--call-timeout 0.1), taken 0.15 s
+    # late; then -2.0 from the same client, 4 rad in about 0.2 s from where NAOqi's last
+    # target is. Before: the velocity check measured only from the last answered command
+    # (-2.0, 1 s before) and let it through (a velocity violation).
+    shim = start_shim("--call-timeout", "0.1", "--policy", policy)
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        motion.angleInterpolationWithSpeed("HeadYaw", -2.0, 0.5)
+        motion.setAngles("HeadYaw", -2.0, 1.0)  # answered: the velocity reference
+        time.sleep(0.6)  # so that the step to 2.0 is within max velocity
+        sim.call(
+            "MockRobot.injectFault",
+            ["latency", {"seconds": 0.15, "methods": ["ALMotion.setAngles"]}],
+        )
+        with pytest.raises(RemoteError) as info:
+            motion.setAngles("HeadYaw", 2.0, 1.0)
+        assert info.value.type_name == "TimeoutError"
+        sim.call("MockRobot.clearFaults", [])
+        wait_for(lambda: motion.getAngles("HeadYaw", True)[0] > -1.9, what="HeadYaw to move")
+        try:
+            motion.setAngles("HeadYaw", -2.0, 1.0)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused" if "answer never came" in exc.message else exc.message
+        clamps = session.call("Shim.getStatus")["clamps"]
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("HeadYaw", {}).get("velocity", 0) >= 1
+    else:
+        assert outcome == "refused"
 
 
 # ------------------------------------------------------------------------------ 3. power

@@ -283,6 +283,30 @@ def test_where_an_unanswered_call_may_take_a_joint_bounds_its_first_keyframe():
     assert lists == [[0.1]]
 
 
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_step_is_within_reach_of_an_unanswered_setangles_too(policy):
+    # HeadYaw's last answered command: -2.0 rad at 0 s. A setAngles(2.0) whose answer
+    # never came may have been taken just now: -2.0 at 1.2 s is within reach of the
+    # answered one (9 rad), not of 2.0 (0.19 rad at most, the tolerance, no dt).
+    net = shim.SafetyNet(TABLE, policy)
+    speed = NAO_V6.joint("HeadYaw").max_velocity
+    base = list(NAO_V6.posture("StandInit"))
+    base[TABLE.index["HeadYaw"]] = -2.0
+    net.set_base(base, 0.0)
+    net.unanswered({"HeadYaw": [2.0]}, reference=True)
+    if policy == "refuse":
+        with pytest.raises(shim.ShimError) as info:
+            net.check_targets(["HeadYaw"], [-2.0], 1.2)
+        assert info.value.type_name == "SafetyRefused"
+        assert "a setAngles whose answer never came" in str(info.value)
+        return
+    joints, values = net.check_targets(["HeadYaw"], [-2.0], 1.2)
+    assert values[0] == pytest.approx(2.0 - speed * net.tolerance / 2)
+    net.unanswered({"HeadYaw": [2.0]}, reference=True)
+    net.settled(["HeadYaw"])  # a motion of it was answered: the reference is known
+    assert net.check_targets(["HeadYaw"], [-2.0], 2.4) == (["HeadYaw"], [-2.0])
+
+
 def _bound_over(pair, x0, x1, side):
     """The tightest ``side`` (0 lower, 1 upper) bound [rad] of ``pair``'s dependent for
     every independent angle between ``x0`` and ``x1``, on a fine grid."""

@@ -54,6 +54,11 @@ BLOCKING = frozenset(
 )
 
 
+def _as_lists(targets):
+    """``{joint: rad}`` -> ``{joint: [rad]}``."""
+    return dict((j, [v]) for j, v in targets.items())
+
+
 class Gateway(object):
     """The allowlisted NAOqi methods, each re-checked before it is forwarded.
 
@@ -258,7 +263,9 @@ class Gateway(object):
             except ShimError as exc:
                 self.safety.restore(saved)  # NAOqi did not take it: keep the old reference
                 if exc.type_name == TIMEOUT:  # ... or took it and its answer never came
-                    self.safety.unanswered(dict((j, [v]) for j, v in zip(out_joints, out_values)))
+                    self.safety.unanswered(
+                        dict((j, [v]) for j, v in zip(out_joints, out_values)), reference=True
+                    )
                 raise
             self.safety.stamp_forwarded(out_joints, clock.monotonic())
             client.stream.note(now)
@@ -287,7 +294,8 @@ class Gateway(object):
             )
             client.stream.end()
             heading = dict((j, v[-1]) for j, v in zip(joints, values))
-            self._begin_motion(heading, joints)
+            reach = dict(zip(joints, values))
+            self._begin_motion(heading, joints, reach=reach)
         duration = max(t[-1] for t in times)
         return self._blocking_motion(
             heading,
@@ -300,7 +308,7 @@ class Gateway(object):
             saved,
             joints,
             begun=True,
-            reach=dict(zip(joints, values)),
+            reach=reach,
         )
 
     def _angle_interpolation_with_speed(self, client, method, params):
@@ -374,12 +382,14 @@ class Gateway(object):
         values = self.table.postures.get(posture)
         return dict(zip(self.table.names, values)) if values else {}
 
-    def _begin_motion(self, heading, joints, moves=True):
+    def _begin_motion(self, heading, joints, moves=True, reach=None):
         """A motion NAOqi times itself starts (call with the motion lock held, in the
-        same hold as its check): its joints are claimed, where it takes them known."""
+        same hold as its check): its joints are claimed, where it takes them known
+        (``reach``: every angle on the way, default ``heading``)."""
         joints_moved = self.table.names if joints is None else joints
         self.safety.refuse_busy(joints_moved)  # one motion NAOqi runs per joint at a time
         self.safety.heading.update(heading)
+        self.safety.passing(_as_lists(heading) if reach is None else reach)
         self.safety.claim(joints_moved)
         if moves:
             self.safety.invalidate(joints)
@@ -395,9 +405,11 @@ class Gateway(object):
         it moves (default: all). ``reach``: ``{joint: [rad, ...]}`` every angle it takes
         them through (default: ``heading``); a motion whose answer never came (a
         timeout) may still be taking them there."""
+        if reach is None:
+            reach = _as_lists(heading)
         if not begun:
             with self._motion_lock:
-                self._begin_motion(heading, joints, moves)
+                self._begin_motion(heading, joints, moves, reach)
         try:
             result = call()
         except ShimError as exc:
@@ -405,19 +417,21 @@ class Gateway(object):
                 if saved is not None:
                     self.safety.restore(saved)
                 if exc.type_name == TIMEOUT:
-                    if reach is None:
-                        reach = dict((j, [v]) for j, v in heading.items())
                     self.safety.unanswered(reach)
             raise
         else:
             if moves:
-                with self._motion_lock:  # answered: the joints are where it left them
+                with self._motion_lock:  # answered: the joints are where it left them,
                     self.safety.settled(joints)
+                    # ... but a joint that did not get there (limp) keeps the end as
+                    # NAOqi's target, and goes on to it once stiff again
+                    self.safety.still_heading(_as_lists(heading))
             return result
         finally:
             with self._motion_lock:
                 for j in heading:
                     self.safety.heading.pop(j, None)
+                self.safety.passed(list(reach))
                 self.safety.unclaim(self.table.names if joints is None else joints)
                 if moves:
                     self.safety.invalidate(joints)

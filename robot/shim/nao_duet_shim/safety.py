@@ -37,9 +37,14 @@ class SafetyNet(object):
     re-read from NAOqi's measured angles for the joints a motion NAOqi runs by itself
     moved (postures, wakeUp, interpolations, killAll, the watchdog). While such a motion
     runs its joints are claimed (:meth:`claim`) and where it takes them is known
-    (``heading``). A call whose answer never came may still be moving its joints
-    (:meth:`unanswered`): where it may take them stays known, through re-read bases, until
-    a command to them is answered, a motion of theirs ends or a stop (:meth:`settled`).
+    (``heading``), and every angle it takes them through on the way (:meth:`passing`:
+    an interpolation's keyframes). A call whose answer never came may still be moving its
+    joints (:meth:`unanswered`), and an answered motion's end stays NAOqi's target for a
+    joint that did not get there (a limp one goes on once stiff again,
+    :meth:`still_heading`): where they may take the joints stays known, through re-read
+    bases, until a command to them is answered, a motion of theirs ends or a stop
+    (:meth:`settled`). An unanswered ``setAngles`` may also be NAOqi's velocity reference,
+    taken as late as now: the next step must be within reach of it too.
 
     Policy ``clamp``: non-finite values hold the last command, positions are clamped to
     the limits (coupled tables included; the independent's step is shortened so that
@@ -70,9 +75,14 @@ class SafetyNet(object):
         self._last_time = [None] * n  # when it was taken or will be reached [s]
         self._slack = [tolerance] * n  # [s] of the velocity tolerance left per joint
         self.heading = {}  # joint -> where a motion NAOqi runs by itself takes it [rad]
-        # (lo, hi) [rad] of the targets a call whose answer never came may still be taking
-        # each joint to (NAOqi may have taken it late); kept when the base is re-read.
+        # (lo, hi) [rad] of the targets each joint may still be heading for that its base
+        # does not show: a call whose answer never came (NAOqi may have taken it late), an
+        # answered motion's end a limp joint never reached; kept when the base is re-read.
         self._pending = [None] * n
+        # (lo, hi) [rad] of the setAngles targets among them: maybe the velocity reference.
+        self._late = [None] * n
+        # (lo, hi) [rad] of every angle a motion NAOqi runs now takes each joint through.
+        self._through = [None] * n
         self.busy = {}  # joint -> motions NAOqi runs by itself on it now (refcount)
         self.clamps = {}  # joint -> reason -> count
         self.refusals = 0
@@ -172,36 +182,77 @@ class SafetyNet(object):
             list(self._last_time),
             list(self._slack),
             list(self._pending),
+            list(self._late),
         )
 
     def restore(self, saved):
-        self._last, self._ref, self._last_time, self._slack, self._pending = (
+        (self._last, self._ref, self._last_time, self._slack, self._pending, self._late) = (
             list(x) for x in saved
         )
 
-    def unanswered(self, targets):
-        """A call whose answer never came (a timeout): NAOqi may have taken it, late, and
-        be taking the joints to ``targets`` (``{joint: [rad, ...]}``) while the shim keeps
-        its last answered commands. Until a command to a joint is answered, or a motion or
-        a stop ends, its motions are checked from anywhere between where it is and these.
-        """
+    def _widen(self, spans, targets):
+        """Widen ``spans`` (per joint, ``(lo, hi)`` or None) to hold ``targets``
+        (``{joint: [rad, ...]}``, non-finite values left out; the hip's two joints as one)."""
         index = self.table.index
         for j, values in targets.items():
             values = [float(v) for v in values if is_finite(v)]
             if not values:
                 continue
             for i in set([index[j]] + (list(self._hip) if index[j] in self._hip else [])):
-                lo, hi = self._pending[i] or (min(values), max(values))
-                self._pending[i] = (min([lo] + values), max([hi] + values))
+                lo, hi = spans[i] or (min(values), max(values))
+                spans[i] = (min([lo] + values), max([hi] + values))
+
+    def unanswered(self, targets, reference=False):
+        """A call whose answer never came (a timeout): NAOqi may have taken it, late, and
+        be taking the joints to ``targets`` (``{joint: [rad, ...]}``) while the shim keeps
+        its last answered commands. Until a command to a joint is answered, or a motion or
+        a stop ends, its motions are checked from anywhere between where it is and these.
+        ``reference``: a ``setAngles``, whose targets may also be NAOqi's velocity
+        reference, taken as late as now.
+        """
+        self._widen(self._pending, targets)
+        if reference:
+            self._widen(self._late, targets)
+
+    def still_heading(self, targets):
+        """NAOqi answered a motion that takes the joints to ``targets`` (``{joint: [rad,
+        ...]}``): they are where it left them, but its targets stay NAOqi's, so a joint
+        that did not get there (limp: it keeps its target and goes on once stiff again)
+        may still be heading for them, until a command to it is answered, another motion
+        of it ends or a stop."""
+        self._widen(self._pending, targets)
 
     def settled(self, joints=None):
         """NAOqi answered a motion (or a stop) of ``joints`` (default: all): they are where
         it left them, heading for nothing an unanswered call asked for."""
         if joints is None:
             self._pending = [None] * len(self._pending)
+            self._late = [None] * len(self._late)
             return
         for j in self._with_hip(joints):
             self._pending[self.table.index[j]] = None
+            self._late[self.table.index[j]] = None
+
+    def passing(self, reach):
+        """A motion NAOqi runs by itself starts and takes the joints through every angle
+        of ``reach`` (``{joint: [rad, ...]}``: an interpolation's keyframes), not only to
+        its end (``heading``): until :meth:`passed`, each counts as anywhere between where
+        it is and all of them (a stop does not end this: the motion may still start)."""
+        self._widen(self._through, reach)
+
+    def passed(self, joints):
+        """The motion :meth:`passing` announced for ``joints`` is over (its call ended)."""
+        for j in self._with_hip(joints):
+            self._through[self.table.index[j]] = None
+
+    def _ends(self, i):
+        """The ends [rad] of where joint ``i`` may still be heading that its base does not
+        show (:meth:`unanswered`, :meth:`still_heading`, :meth:`passing`)."""
+        out = []
+        for span in (self._pending[i], self._through[i]):
+            if span is not None:
+                out.extend(v for v in span if v not in out)
+        return out
 
     def stamp_forwarded(self, joints, when):
         """Date the last command of ``joints`` at ``when``, the moment NAOqi took it.
@@ -322,6 +373,8 @@ class SafetyNet(object):
                         ),
                     )
                     v = _clip(v, ref - reach, ref + reach)
+            if check_velocity and self._late[i] is not None:
+                v = self._late_step(changes, j, v, now)
             new[j] = v
         if hip_conflict:  # one motor: LHipYawPitch wins, as on NAO
             self._note(
@@ -401,7 +454,7 @@ class SafetyNet(object):
                 self._slack[i] = self.tolerance
             self._last[i] = self._ref[i] = new[j]
             self._last_time[i] = reach
-            self._pending[i] = None  # NAOqi's new target replaces whatever it had
+            self._pending[i] = self._late[i] = None  # NAOqi's new target replaces them
         if new_master is not None:
             hip = index[master if master in new else slave]
             hip_time, hip_slack = self._last_time[hip], self._slack[hip]
@@ -409,21 +462,71 @@ class SafetyNet(object):
                 self._last[i] = self._ref[i] = new_master
                 self._last_time[i] = hip_time
                 self._slack[i] = hip_slack
-                self._pending[i] = None
+                self._pending[i] = self._late[i] = None
         return out_joints, [new[j] for j in out_joints]
 
+    def _late_window(self, i):
+        """``(lo, hi)`` [rad]: the targets within max velocity × the tolerance of every
+        setAngles target of joint ``i`` whose answer never came (NAOqi may have taken it
+        just now: no dt), or None."""
+        late = self._late[i]
+        if late is None:
+            return None
+        w = self.table.max_velocity[i] * self.tolerance
+        return late[1] - w, late[0] + w
+
+    def _late_step(self, changes, joint, v, now):
+        """``v`` [rad] kept within reach of the unanswered setAngles targets too (clamped
+        to half the window's margin, and within the last command's reach).
+
+        Raises:
+            ShimError: ``SafetyRefused`` when no target is within reach of them all.
+        """
+        table = self.table
+        i = table.index[joint]
+        lo, hi = self._late_window(i)
+        if lo <= v <= hi:
+            return v
+        late = self._late[i]
+        half = table.max_velocity[i] * self.tolerance / 2
+        lo_r, hi_r = late[1] - half, late[0] + half
+        if self._last_time[i] is not None:
+            reach = self._velocity_window(i, now)[1]
+            lo_r, hi_r = max(lo_r, self._ref[i] - reach), min(hi_r, self._ref[i] + reach)
+        lo_r, hi_r = max(lo_r, table.lower[i]), min(hi_r, table.upper[i])
+        where = "%.6g" % late[0] if late[0] == late[1] else "%.6g to %.6g" % late
+        if lo_r > hi_r:
+            self.refusals += 1
+            raise ShimError(
+                SAFETY_REFUSED,
+                "%s: no step is within max velocity %.6g rad/s of both its last answered"
+                " command %.6g rad and %s rad, a setAngles whose answer never came (NAOqi may"
+                " have taken it just now); nothing was sent to NAOqi"
+                % (joint, table.max_velocity[i], self._ref[i], where),
+            )
+        self._note(
+            changes,
+            joint,
+            "velocity",
+            "%.6g rad is more than %.6g rad (max %.6g rad/s over %.3f s) from %s rad, a"
+            " setAngles whose answer never came (NAOqi may have taken it just now)"
+            % (v, 2 * half, table.max_velocity[i], self.tolerance, where),
+        )
+        return _clip(v, lo_r, hi_r)
+
     def _pending_of(self, joint, new):
-        """The ends [rad] of what unanswered calls may still take ``joint`` to, unless
-        this command moves it (NAOqi's new target replaces them)."""
-        pending = self._pending[self.table.index[joint]]
-        return [] if joint in new or pending is None else list(pending)
+        """The ends [rad] of where ``joint`` may still be heading that its base does not
+        show (:meth:`_ends`), unless this command moves it (NAOqi's new target replaces
+        them)."""
+        return [] if joint in new else self._ends(self.table.index[joint])
 
     def _still_moving(self, joint, pending):
         if not pending:
             return ""
-        return " (%s may still be moving to %s rad: a call whose answer never came)" % (
-            joint,
-            " to ".join("%.6g" % v for v in sorted(set(pending))),
+        return (
+            " (%s may still be moving to %s rad: a running motion, a call whose answer"
+            " never came or a target it has not reached)"
+            % (joint, " to ".join("%.6g" % v for v in sorted(set(pending))))
         )
 
     def _keep_coupled_paths(self, new, changes, measured, now, check_velocity):
@@ -476,9 +579,9 @@ class SafetyNet(object):
                 start.append((xm, dm))
             # Where unanswered calls may still take either joint (:meth:`unanswered`): the
             # pair may be anywhere on the way there when this step starts.
-            for xp in self._pending[xi] or ():
+            for xp in self._ends(xi):
                 start.append((xp, d0))
-            for dp in self._pending[i] or ():
+            for dp in self._ends(i):
                 start.append((x0, dp))
 
             def leaves(x, d, c=c, lo_d=lo_d, hi_d=hi_d, start=start):
@@ -707,6 +810,9 @@ class SafetyNet(object):
             if c.dependent in lists:
                 dt_, da = dt_ + times[c.dependent], da + lists[c.dependent]
             xs, ds = self._starts(c.independent, measured), self._starts(c.dependent, measured)
+            if c.independent not in lists:  # it rests anywhere between: its breakpoints too
+                a, b = min(xs), max(xs)
+                xs = xs + [p for p in c.breakpoints if a < p < b]
             hit = None
             for x0, d0 in set((x, d) for x in xs for d in ds):  # every start of the pair
                 xa[0], da[0] = x0, d0
@@ -730,14 +836,14 @@ class SafetyNet(object):
             self._last[i] = self._ref[i] = lists[j][-1]
             self._last_time[i] = now + times[j][-1]
             self._slack[i] = self.tolerance  # keyframes are checked exactly, no slack
-            self._pending[i] = None
+            self._pending[i] = self._late[i] = None
         if master in lists or slave in lists:
             driver = master if master in lists else slave
             for i in self._hip:
                 self._last[i] = self._ref[i] = lists[driver][-1]
                 self._last_time[i] = now + times[driver][-1]
                 self._slack[i] = self.tolerance
-                self._pending[i] = None
+                self._pending[i] = self._late[i] = None
         return [lists[j] for j in joints], [times[j] for j in joints]
 
     def _verify_targets(self, new, out_joints, now, check_velocity):
@@ -760,6 +866,12 @@ class SafetyNet(object):
                 allowed = self._velocity_window(i, now)[0]
                 if abs(v - self._ref[i]) > allowed + 1e-12:
                     problems.append("%s step %.6g rad beyond %.6g" % (j, v - self._ref[i], allowed))
+            late = self._late_window(i) if check_velocity else None
+            if late is not None and not (late[0] - 1e-12 <= v <= late[1] + 1e-12):
+                problems.append(
+                    "%s %.6g rad beyond max velocity from a setAngles whose answer never came"
+                    % (j, v)
+                )
         for c in table.coupled:
             if c.independent not in new and c.dependent not in new:
                 continue
@@ -826,9 +938,10 @@ class SafetyNet(object):
 
     def _starts(self, joint, measured):
         """Where ``joint`` may be when NAOqi starts a trajectory [rad]: the last command,
-        where a motion running is taking it, the ends of what unanswered calls may take it
-        to (:meth:`unanswered`), and, if it was read, the measured angle (clipped into the
-        joint's range); the measured angle last.
+        where a motion running is taking it, the ends of where it may still be heading
+        (:meth:`_ends`: unanswered calls, an end a limp joint has not reached), and, if it
+        was read, the measured angle (clipped into the joint's range); the measured angle
+        last.
 
         The joint goes on moving between the reading and the moment NAOqi starts the
         trajectory, toward one of these, so it is anywhere between the measured angle
@@ -838,8 +951,7 @@ class SafetyNet(object):
         out = [self._last[i]]
         if joint in self.heading:  # a motion NAOqi runs by itself is taking it there
             out.append(self.heading[joint])
-        if self._pending[i] is not None:
-            out.extend(v for v in self._pending[i] if v not in out)
+        out.extend(v for v in self._ends(i) if v not in out)
         if joint in measured:
             m = _clip(measured[joint], self.table.lower[i], self.table.upper[i])
             if m != out[0]:
