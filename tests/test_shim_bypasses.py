@@ -371,6 +371,37 @@ def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_l
     assert outcome == "refused" or clamps.get("LElbowRoll", {}).get("velocity") == 1
 
 
+def _velocity_clamps(session, joint: str) -> int:
+    return session.call("Shim.getStatus")["clamps"].get(joint, {}).get("velocity", 0)
+
+
+def test_a_first_keyframe_from_a_joint_beyond_its_range(sim, start_shim):
+    # StandZero leaves LElbowRoll at 0, 0.035 rad beyond its range (-1.545 to -0.035);
+    # the arm limp, a setAngles(-0.3) moves only its target. Before: the shim clipped the
+    # measured angle into the range, so a first keyframe of -0.25 at 0.035 s, within reach
+    # of -0.035 and -0.3, went through; from 0, where NAOqi starts, it needs 7.1 rad/s
+    # against 6.47 (the fuzz over qi: keyframe 0 at 7.61 rad/s, 1 run in 12, and in the
+    # same way in 3 of 12 before).
+    shim = start_shim()
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        session.call("ALRobotPosture.goToPosture", "StandZero", 1.0)
+        assert motion.getAngles("LElbowRoll", True)[0] > NAO_V6.joint("LElbowRoll").upper
+        motion.setStiffnesses("LArm", 0.0)
+        motion.setAngles("LElbowRoll", -0.3, 0.5)
+        before = _velocity_clamps(session, "LElbowRoll")
+        try:
+            motion.angleInterpolation("LElbowRoll", [-0.25], [0.035], True)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused"
+        clamped = _velocity_clamps(session, "LElbowRoll") - before
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == "refused" or clamped == 1
+
+
 @pytest.mark.parametrize("policy", ["clamp", "refuse"])
 def test_a_coupled_command_while_its_pair_runs_through_keyframes_beyond_its_last(
     sim, start_shim, policy

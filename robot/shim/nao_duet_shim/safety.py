@@ -809,7 +809,8 @@ class SafetyNet(object):
             dt_, da = [0.0], [self._last[i]]
             if c.dependent in lists:
                 dt_, da = dt_ + times[c.dependent], da + lists[c.dependent]
-            xs, ds = self._starts(c.independent, measured), self._starts(c.dependent, measured)
+            xs = self._starts(c.independent, measured, clip=True)
+            ds = self._starts(c.dependent, measured, clip=True)
             if c.independent not in lists:  # it rests anywhere between: its breakpoints too
                 a, b = min(xs), max(xs)
                 xs = xs + [p for p in c.breakpoints if a < p < b]
@@ -936,12 +937,14 @@ class SafetyNet(object):
                         )
                 points = [(t, a)]
 
-    def _starts(self, joint, measured):
+    def _starts(self, joint, measured, clip=False):
         """Where ``joint`` may be when NAOqi starts a trajectory [rad]: the last command,
         where a motion running is taking it, the ends of where it may still be heading
         (:meth:`_ends`: unanswered calls, an end a limp joint has not reached), and, if it
-        was read, the measured angle (clipped into the joint's range); the measured angle
-        last.
+        was read, the measured angle; the measured angle last. The measured angle is where
+        NAOqi starts from even beyond the joint's range (StandZero's elbow rolls of 0 are
+        0.035 rad outside): ``clip`` brings it into the range only for the coupled path
+        check, whose tables end there.
 
         The joint goes on moving between the reading and the moment NAOqi starts the
         trajectory, toward one of these, so it is anywhere between the measured angle
@@ -953,7 +956,9 @@ class SafetyNet(object):
             out.append(self.heading[joint])
         out.extend(v for v in self._ends(i) if v not in out)
         if joint in measured:
-            m = _clip(measured[joint], self.table.lower[i], self.table.upper[i])
+            m = measured[joint]
+            if clip:
+                m = _clip(m, self.table.lower[i], self.table.upper[i])
             if m != out[0]:
                 out.append(m)
         return out
@@ -963,18 +968,18 @@ class SafetyNet(object):
         of every start (``measured``: ``{joint: rad}`` read just now, for the message).
 
         Raises:
-            ShimError: ``SafetyRefused`` when no angle is within reach of every start.
+            ShimError: ``SafetyRefused`` when no angle in the joint's range is within
+                reach of every start.
         """
         i = self.table.index[joint]
-        m = None
-        if joint in measured:
-            m = _clip(measured[joint], self.table.lower[i], self.table.upper[i])
+        m = measured.get(joint)
         where = "%s is measured at %s rad and may still be moving to %s rad" % (
             joint,
             "(not read)" if m is None else "%.6g" % m,
             ", ".join("%.6g" % x for x in ([x for x in starts if x != m] or starts)),
         )
         lo, hi = max(s - step for s in starts), min(s + step for s in starts)
+        lo, hi = max(lo, self.table.lower[i]), min(hi, self.table.upper[i])
         if lo > hi:
             self.refusals += 1
             raise ShimError(
