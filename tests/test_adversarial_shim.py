@@ -46,6 +46,12 @@ pytestmark = pytest.mark.integration
 SEED = 16
 """Base seed; client k draws from ``random.Random(SEED * 1000 + k)``."""
 
+CATCH_UP = os.environ.get("NAO_DUET_FUZZ_CATCH_UP", "1") != "0"
+"""The simulated NAO's catch-up (``SimulatedNao(catch_up=...)``): its joints move up to each
+motion command's arrival, as a real NAO's do between the shim's read and NAOqi's next
+command. ``NAO_DUET_FUZZ_CATCH_UP=0`` runs the fuzz without it (the joints move only at
+the simulator's own ticks, which hides where a joint is still going)."""
+
 SHIM_ARGS = ("--watchdog-min-timeout", "0.15", "--safe-speed", "1.0")
 """A quick watchdog, so that stalls between bursts trip it often and its blend is short."""
 
@@ -241,7 +247,7 @@ def _judge(report: dict, violations: list[dict], path: str) -> None:
 
 
 def test_fuzzed_direct_clients_against_the_shim_in_process():
-    sim = SimulatedNao().start()
+    sim = SimulatedNao(catch_up=CATCH_UP).start()
     shim = start_shim_in_thread(SimulatedNaoBackend(sim), *SHIM_ARGS)
     try:
         # A fixed number of cases; the budget is a guard only, so a loaded machine runs
@@ -256,7 +262,7 @@ def test_fuzzed_direct_clients_against_the_shim_in_process():
 
 def test_fuzzed_direct_clients_against_the_shim_over_qi():
     require_resource(importlib.util.find_spec("qi") is not None, "needs the qi library (PyPI qi)")
-    sim = SimulatedNao().start()
+    sim = SimulatedNao(catch_up=CATCH_UP).start()
     host = QiHostedNao(sim)
     try:
         with spawn_shim_process(host.url, "--backend", "qi", *SHIM_ARGS) as process:
@@ -269,7 +275,7 @@ def test_fuzzed_direct_clients_against_the_shim_over_qi():
 
 
 def test_fuzzed_direct_clients_against_the_shim_under_python_2_7(py27):
-    mock = start_mock_in_thread()
+    mock = start_mock_in_thread(catch_up=CATCH_UP)
     env = dict(os.environ, PYTHONPATH=str(REPO / "tests" / "shim_py27_sim"))
     try:
         naoqi = mock.url

@@ -187,7 +187,7 @@ class SimulatedNao:
             default :class:`~nao_duet.robot.mock.body.KinematicBody`, or a
             :class:`~nao_duet.robot.mock.physics.PhysicsBody`.
         catch_up: bring the motion up to each motion command's arrival first, as a real
-            motion board moves every cycle (:meth:`_catch_up`).
+            motion board moves every cycle (:meth:`_catch_up`); on by default.
     """
 
     def __init__(
@@ -201,7 +201,7 @@ class SimulatedNao:
         log_capacity: int = 100_000,
         initial_posture: str = "StandInit",
         body: Body | None = None,
-        catch_up: bool = False,
+        catch_up: bool = True,
     ) -> None:
         if not (math.isfinite(cycle) and cycle > 0):
             raise ValueError(f"cycle must be > 0 s, got {cycle}")
@@ -460,12 +460,11 @@ class SimulatedNao:
         under load it can miss cycles while several commands arrive, and its next tick
         would then head from where the joints were to the newest command only, a path no
         command asked for. Moving first toward the command in force makes each command
-        start from where the real robot would be. Only with ``catch_up`` and while the
-        tick thread runs (a test that ticks by hand keeps its own schedule).
-
-        Off by default: with it, the shim fuzz still finds the shim's open defects
-        (docs/results-shim.md, "Where a joint may still be going"); the shim's bypass
-        tests run with it on."""
+        start from where the real robot would be. Only with ``catch_up`` (the default) and
+        while the tick thread runs (a test that ticks by hand keeps its own schedule).
+        Without it, a starved tick thread hides where a joint is still going between a
+        client's read and its next command (docs/results-shim.md, "Where a joint may
+        still be going")."""
         if not self.catch_up or self._thread is None:
             return
         if threading.current_thread() is self._thread:
