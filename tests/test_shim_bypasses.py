@@ -342,8 +342,8 @@ def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_l
     # The left arm limp, angleInterpolation(LElbowRoll, -1.5): answered, the joint still
     # where it was; stiff again, it goes on to -1.5. Before: the shim took only the
     # measured angle for where the joint is, so a first keyframe just reachable from
-    # there, away from -1.5, went through too fast (the fuzz over qi: LElbowRoll
-    # keyframe 0 at 7.61 rad/s against 6.47, 3 runs in 12).
+    # there, away from -1.5, went through too fast (keyframe 0 at 6.8-7.0 rad/s against
+    # 6.47: the class of the qi fuzz's 7.61 rad/s, whose own cause is the next test's).
     shim = start_shim()
     speed = NAO_V6.joint("LElbowRoll").max_velocity
     with connect(shim) as session:
