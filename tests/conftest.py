@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import sys
 
 import pytest
 
@@ -17,6 +18,24 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared"
 SHARED_DATA = SHARED / "data"
 SHARED_REFERENCE = SHARED / "reference" / "nao"
+
+_EXIT_STATUS = pytest.StashKey[int]()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    session.config.stash[_EXIT_STATUS] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """End the run with pytest's own status once everything is reported, where the qi
+    library was loaded: libqi's event-loop threads outlive every closed ``qi.Session``, and
+    its static destructors at interpreter exit then abort now and then ("FATAL: exception
+    not rethrown", exit 134) after every test passed, which CI would take for a failure."""
+    if "qi" in sys.modules and _EXIT_STATUS in config.stash:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(config.stash[_EXIT_STATUS])
 
 
 def require_resource(available: bool, reason: str) -> None:
