@@ -49,6 +49,7 @@ from nao_duet.interaction.responsiveness import (  # noqa: E402
     joint_speed,
     recording_terms,
 )
+from responsive import folds as responsive_folds  # noqa: E402  (bench/, beside this)
 from scipy.ndimage import gaussian_filter1d  # noqa: E402
 
 DEFAULT_DATA = REPO / ".." / "shared" / "data"
@@ -60,17 +61,10 @@ GROUPS = [
 
 
 def folds(recordings):
-    """(train indices, test indices) per held-out participant, or 5 folds by source."""
-    if all(r.participants for r in recordings):
-        for p in sorted({p for r in recordings for p in r.participants}):
-            test = [i for i, r in enumerate(recordings) if p in r.participants]
-            train = [i for i, r in enumerate(recordings) if p not in r.participants]
-            if test and train:
-                yield train, test
-    else:
-        order = sorted(range(len(recordings)), key=lambda i: recordings[i].source)
-        for k in range(5):
-            yield [i for j, i in enumerate(order) if j % 5 != k], order[k::5]
+    """(train indices, test indices) of ``bench/responsive.py``'s folds."""
+    index = {id(r): i for i, r in enumerate(recordings)}
+    for _, train, test in responsive_folds(recordings):
+        yield [index[id(r)] for r in train], [index[id(r)] for r in test]
 
 
 def _sums(pairs) -> np.ndarray:

@@ -85,6 +85,20 @@ _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**_JIT)
+def _mul3(a, b, out, a_transposed, b_transposed):
+    """``out = A @ B`` for 3 x 3 ``a`` and ``b``, each transposed first where asked
+    (``out`` may be a block of a larger array; loops, not BLAS, at this size)."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                x = a[k, i] if a_transposed else a[i, k]
+                y = b[j, k] if b_transposed else b[k, j]
+                acc += x * y
+            out[i, j] = acc
+
+
+@numba.njit(**_JIT)
 def _pose(ptr, qpos, qidx, q):
     for i in range(qidx.size):
         qpos[i] = q[qidx[i]]
@@ -97,23 +111,15 @@ def _sole_error(site_xmat, site_xpos, ci, cf, ref_rot, ref_pos, e, m, rl, d):
     the left sole's rotation ``rl``, ``d = p_r - p_l`` and ``m`` (reference-to-actual
     relative rotation) for the Jacobian. As BodyGuard._sole_error."""
     left, right = ci[CI_LEFT], ci[CI_RIGHT]
+    rr = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             rl[i, j] = site_xmat[left, 3 * i + j]
+            rr[i, j] = site_xmat[right, 3 * i + j]
         d[i] = site_xpos[right, i] - site_xpos[left, i]
     rel = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += site_xmat[left, 3 * k + i] * site_xmat[right, 3 * k + j]
-            rel[i, j] = acc
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += ref_rot[k, i] * rel[k, j]
-            m[i, j] = acc
+    _mul3(rl, rr, rel, True, False)
+    _mul3(ref_rot, rel, m, True, False)
     for i in range(3):
         e[i] = rl[0, i] * d[0] + rl[1, i] * d[1] + rl[2, i] * d[2] - ref_pos[i]
     h = 0.5 * cf[CF_ROTATION_LENGTH]
@@ -145,30 +151,17 @@ def _sole_jacobian(ptr, ci, jac4, select, half_ref_rot_t, m, rl, d, out):
     for i in range(3):
         for j in range(3):
             mix[i, j] = -rl[j, i]
-            acc = 0.0
-            for k in range(3):
-                acc += rl[k, i] * skew[k, j]
-            mix[i, 3 + j] = acc
             mix[i, 6 + j] = rl[j, i]
+    _mul3(rl, skew, mix[0:3, 3:6], True, False)
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     tmp = np.zeros((3, 3))
     for i in range(3):
         for j in range(3):
             tmp[i, j] = (tr if i == j else 0.0) - m[i, j]
-    hr = np.zeros((3, 3))  # half_ref_rot_t @ rl^T
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += half_ref_rot_t[i, k] * rl[j, k]
-            hr[i, j] = acc
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += tmp[i, k] * hr[k, j]
-            mix[3 + i, 9 + j] = acc
-            mix[3 + i, 3 + j] = -acc
+    hr = np.zeros((3, 3))
+    _mul3(half_ref_rot_t, rl, hr, False, True)
+    _mul3(tmp, hr, mix[3:6, 9:12], False, False)
+    mix[3:6, 3:6] = -mix[3:6, 9:12]
     js = np.dot(jac, select)  # (12, 11)
     out[:, :] = np.dot(mix, js)
 

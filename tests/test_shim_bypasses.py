@@ -138,6 +138,19 @@ def _first_keyframe_away_from(motion, target: float, seconds: float) -> float:
     return measured + away * HEAD_YAW_SPEED * seconds * (1 - 1e-5)
 
 
+def _set_angles_taken_late(sim, motion, joint: str, value: float, fraction: float, seconds: float):
+    """``setAngles`` that the simulated NAO takes ``seconds`` [s] late, after the shim's
+    call to it timed out: the client sees a TimeoutError, NAOqi has the target anyway."""
+    sim.call(
+        "MockRobot.injectFault",
+        ["latency", {"seconds": seconds, "methods": ["ALMotion.setAngles"]}],
+    )
+    with pytest.raises(RemoteError) as info:
+        motion.setAngles(joint, value, fraction)
+    assert info.value.type_name == "TimeoutError"
+    sim.call("MockRobot.clearFaults", [])
+
+
 def _interpolate_from_a_moving_joint(session, target: float) -> str:
     """HeadYaw on its slow way to ``target``: an angleInterpolation whose first keyframe
     is only just reachable from the measured angle; how the shim answered it."""
@@ -166,14 +179,7 @@ def test_an_interpolation_from_a_joint_heading_for_an_unanswered_command(sim, st
     with connect(shim) as session:
         motion = session.service("ALMotion")
         motion.wakeUp()
-        sim.call(
-            "MockRobot.injectFault",
-            ["latency", {"seconds": 0.3, "methods": ["ALMotion.setAngles"]}],
-        )
-        with pytest.raises(RemoteError) as info:
-            motion.setAngles("HeadYaw", SLOW_TARGET, SLOW_FRACTION)
-        assert info.value.type_name == "TimeoutError"
-        sim.call("MockRobot.clearFaults", [])
+        _set_angles_taken_late(sim, motion, "HeadYaw", SLOW_TARGET, SLOW_FRACTION, 0.3)
         outcome = _interpolate_from_a_moving_joint(session, SLOW_TARGET)
     assert violations(sim) == []
     assert outcome == ("clamped" if policy == "clamp" else "refused")
@@ -197,14 +203,7 @@ def test_a_coupled_command_while_its_pair_heads_for_an_unanswered_target(sim, st
         before = motion.getAngles("RAnklePitch", True)[0]
         motion.setAngles("RAnklePitch", before, 0.05)  # answered: the velocity reference
         time.sleep(0.3)  # so that the step to -0.9 is within max velocity
-        sim.call(
-            "MockRobot.injectFault",
-            ["latency", {"seconds": 0.3, "methods": ["ALMotion.setAngles"]}],
-        )
-        with pytest.raises(RemoteError) as info:
-            motion.setAngles("RAnklePitch", PITCH_LATE, 0.05)
-        assert info.value.type_name == "TimeoutError"
-        sim.call("MockRobot.clearFaults", [])
+        _set_angles_taken_late(sim, motion, "RAnklePitch", PITCH_LATE, 0.05, 0.3)
         wait_for(
             lambda: motion.getAngles("RAnklePitch", True)[0] < before - 0.02,
             what="RAnklePitch to move",
@@ -443,14 +442,7 @@ def test_a_step_after_an_unanswered_command_is_checked_from_it_too(sim, start_sh
         motion.angleInterpolationWithSpeed("HeadYaw", -2.0, 0.5)
         motion.setAngles("HeadYaw", -2.0, 1.0)  # answered: the velocity reference
         time.sleep(0.6)  # so that the step to 2.0 is within max velocity
-        sim.call(
-            "MockRobot.injectFault",
-            ["latency", {"seconds": 0.15, "methods": ["ALMotion.setAngles"]}],
-        )
-        with pytest.raises(RemoteError) as info:
-            motion.setAngles("HeadYaw", 2.0, 1.0)
-        assert info.value.type_name == "TimeoutError"
-        sim.call("MockRobot.clearFaults", [])
+        _set_angles_taken_late(sim, motion, "HeadYaw", 2.0, 1.0, 0.15)
         wait_for(lambda: motion.getAngles("HeadYaw", True)[0] > -1.9, what="HeadYaw to move")
         try:
             motion.setAngles("HeadYaw", -2.0, 1.0)
