@@ -16,7 +16,14 @@ correlation (within-recording deviations, summed over recordings):
 * ``ridge_<target>_lambda_<l>``: ridge on progress and time bins, the attacker's speed at
   7 lags, its hands', feet's and head's speeds at 3 lags, the partners' torso distance;
   target the defender's speed, each recording normalised (``norm``) or only centred
-  (``raw``).
+  (``raw``);
+* ``ridge_approach_lambda_<l>``: the same (``norm``) plus how the attacker's hands and feet
+  come at the defender: their least distance to the defender's starting torso and head
+  (8 bins), its rate of approach, both at 5 lags (0-12 frames), and the attacker's torso
+  approach (features standardised);
+* ``ridge_other_dataset_lambda_<l>``: the ``norm`` ridge with the other dataset's
+  recordings of the same interaction added to every training fold (SBU's to K3HI's and
+  back; both are 15-joint Kinect skeletons).
 
 The best of these (``best_causal_predictor``, with its name and a 95 % bootstrap interval
 over recordings) is chosen on the test folds themselves, so it is an optimistic figure.
@@ -44,6 +51,7 @@ from nao_duet.interaction.bodyframe import to_body_frame  # noqa: E402
 from nao_duet.interaction.datasets import load_dataset  # noqa: E402
 from nao_duet.interaction.evaluate import per_frame_mpjpe_mm  # noqa: E402
 from nao_duet.interaction.layouts import HUMAN_INDEX  # noqa: E402
+from nao_duet.interaction.place import ReactorPlace  # noqa: E402
 from nao_duet.interaction.responsiveness import (  # noqa: E402
     figures,
     joint_speed,
@@ -58,6 +66,8 @@ TORSO = HUMAN_INDEX["torso"]
 GROUPS = [
     [i for name, i in HUMAN_INDEX.items() if part in name] for part in ("hand", "foot", "head")
 ]
+HEAD = HUMAN_INDEX["head"]
+APPROACH_LAGS = (0, 3, 6, 9, 12)
 
 
 def folds(recordings):
@@ -121,8 +131,32 @@ def features(speed, median, groups, distance):
     return np.concatenate(columns, axis=1)
 
 
-def run_case(data: pathlib.Path, case: str) -> dict:
-    dataset, interaction = case.split("/")
+def approach(recording) -> np.ndarray:
+    """How the attacker's hands and feet come at the defender's starting place, (T - 1, F)."""
+    fps = recording.fps
+    place = ReactorPlace.from_frame(recording.reactor[0])
+    turn, origin = place.rotation_t(), np.array(place.torso)
+    actor = (recording.actor - origin) @ turn
+    head = (recording.reactor[0, HEAD] - origin) @ turn
+    columns = []
+    for group in GROUPS[:2]:
+        for target in (np.zeros(3), head):
+            d = ema(np.linalg.norm(actor[:, group] - target, axis=-1).min(axis=1), 0.5)
+            v = ema(np.concatenate([[0.0], -np.diff(d)]) * fps, 0.5)
+            for lag in APPROACH_LAGS:
+                dl, vl = lagged(d, lag), lagged(v, lag)
+                columns.append(np.eye(9)[np.digitize(dl, np.linspace(0.2, 1.6, 8))])
+                columns += [vl[:, None], (vl * (dl < 0.8))[:, None]]
+                columns.append(np.maximum(vl, 0)[:, None] / (dl[:, None] + 0.2))
+    torso = ema(np.linalg.norm(actor[:, TORSO, [0, 2]], axis=-1), 0.5)
+    columns.append(np.eye(9)[np.digitize(torso, np.linspace(0.4, 2.0, 8))])
+    closing = ema(np.concatenate([[0.0], -np.diff(torso)]) * fps, 0.5)
+    columns += [lagged(closing, lag)[:, None] for lag in (0, 6, 12)]
+    return np.concatenate(columns, axis=1)[1:]
+
+
+def prepared(data: pathlib.Path, dataset: str, interaction: str) -> dict:
+    """Per recording of one dataset and interaction: what the predictors read."""
     recs = load_dataset(data, interaction, [dataset])
     fps = recs[0].fps
     reactor = [to_body_frame(r.reactor) for r in recs]
@@ -136,6 +170,33 @@ def run_case(data: pathlib.Path, case: str) -> dict:
     ]
     d = [np.linalg.norm(r.actor[1:, TORSO] - r.reactor[1:, TORSO], axis=-1) for r in recs]
     progress = [np.concatenate([[0.0], np.cumsum(x)])[:-1] for x in a]
+    return {"recs": recs, "reactor": reactor, "s": s, "a": a, "g": g, "d": d, "progress": progress}
+
+
+def normalised(s: np.ndarray) -> np.ndarray:
+    return (s - s.mean()) / (s.std() + 1e-9)
+
+
+def ridge_pairs(x_of, train, test, y_of, lam, extra=(), standardise=False):
+    """Fit ridge on ``train`` (+ ``extra`` rows) and pair its prediction with each test speed."""
+    x = np.concatenate([x_of(i) for i in train] + [e[0] for e in extra])
+    y = np.concatenate([y_of(i) for i in train] + [e[1] for e in extra])
+    mean, sd = np.zeros(x.shape[1]), np.ones(x.shape[1])
+    if standardise:  # the last column is the constant
+        mean[:-1], sd[:-1] = x[:, :-1].mean(axis=0), x[:, :-1].std(axis=0)
+        sd[sd < 1e-6] = 1.0
+    x = (x - mean) / sd
+    w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ y)
+    return [(((x_of(i) - mean) / sd) @ w, i) for i in test]
+
+
+def run_case(data: pathlib.Path, case: str) -> dict:
+    dataset, interaction = case.split("/")
+    own = prepared(data, dataset, interaction)
+    recs, reactor, s, a, g, d, progress = (
+        own[k] for k in ("recs", "reactor", "s", "a", "g", "d", "progress")
+    )
+    fps = recs[0].fps
     out: dict = {"recordings": len(recs), "frames_median": int(np.median([x.size for x in s]))}
     for sigma in (1, 2, 3, 5):
         out[f"smooth_self_sigma_{sigma}"] = pooled([(gaussian_filter1d(y, sigma), y) for y in s])
@@ -171,6 +232,37 @@ def run_case(data: pathlib.Path, case: str) -> dict:
                 pairs += [(features(a[i], median, g[i], d[i]) @ w, s[i]) for i in test]
             out[f"ridge_{target}_lambda_{lam:g}"] = pooled(pairs)
             kept[f"ridge_{target}_lambda_{lam:g}"] = interval(pairs)
+    near = [approach(r) for r in recs]
+    other = prepared(data, "k3hi" if dataset == "sbu" else "sbu", interaction)
+    for lam in (100.0, 1000.0, 3000.0):
+        pairs, crossed = [], []
+        for train, test in folds(recs):
+            median = float(np.median([progress[i][-1] for i in train]))
+
+            def base(i, median=median):
+                return features(a[i], median, g[i], d[i])
+
+            def both(i, base=base):
+                return np.concatenate([near[i], base(i)], axis=1)
+
+            def target(i):
+                return normalised(s[i])
+
+            found = ridge_pairs(both, train, test, target, lam, standardise=True)
+            pairs += [(p, s[i]) for p, i in found]
+            o_median = float(np.median([p[-1] for p in other["progress"]]))
+            extra = [
+                (
+                    features(other["a"][j], o_median, other["g"][j], other["d"][j]),
+                    normalised(other["s"][j]),
+                )
+                for j in range(len(other["recs"]))
+            ]
+            found = ridge_pairs(base, train, test, target, lam, extra=extra)
+            crossed += [(p, s[i]) for p, i in found]
+        for name, got in (("approach", pairs), ("other_dataset", crossed)):
+            out[f"ridge_{name}_lambda_{lam:g}"] = pooled(got)
+            kept[f"ridge_{name}_lambda_{lam:g}"] = interval(got)
     best = max(kept, key=out.get)
     out["best_causal_predictor"] = out[best]
     out["best_causal_predictor_name"] = best

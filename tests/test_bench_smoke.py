@@ -177,3 +177,18 @@ def test_the_speed_ceiling_benchmark_names_a_missing_data_folder(tmp_path):
     )
     assert done.returncode == 2
     assert "MANIFEST.tsv" in json.loads(done.stdout)["error"]
+
+
+def test_the_answer_nets_benchmark_scores_each_candidate_against_its_baselines(shared_data):
+    report = _run("answer_nets.py", "--quick", "--data", str(shared_data))
+    case = report["cases"]["sbu/punching"]["seed_0"]
+    assert case["mean_pose"]["amplitude"] < 1e-9 and case["mean_pose"]["speed_corr"] == 0.0
+    best = min(case["mean_pose"]["mpjpe_mm"], case["time_mean"]["mpjpe_mm"])
+    assert case["best_baseline_mm"] == best
+    for name in ("net_mse", "net_speed_loss_1", "net_speed_loss_5", "mdn_mode"):
+        row = case[name]
+        assert math.isclose(row["mpjpe_vs_best_baseline"], row["mpjpe_mm"] / best)
+        assert row["mpjpe_ci95_mm"][0] <= row["mpjpe_mm"] <= row["mpjpe_ci95_mm"][1]
+        assert 0.0 < row["amplitude"] < 3.0  # a net's answer moves; the mean pose's does not
+        assert -1.0 <= row["speed_corr"] <= 1.0
+        assert row["targets"]["mpjpe<=1.03_best_baseline"] == (row["mpjpe_mm"] <= 1.03 * best)
