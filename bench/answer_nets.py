@@ -20,7 +20,7 @@ stopping on a fifth of the training recordings, the output in the defender's PCA
 * ``mdn_mode``: 4 Gaussian components (diagonal), the answer the mean of the most probable
   one, so that several answers are kept instead of their average.
 
-Prints one JSON document (about 25 s per seed for the four cases).
+Prints one JSON document (about 40 s per seed for the four cases on this 2-core machine).
 """
 
 from __future__ import annotations
