@@ -14,7 +14,9 @@ correlation (within-recording deviations, summed over recordings):
 * ``progress_template``: the training defenders' normalised speed by attack progress (the
   response layer's progress, 24 bins to twice the median attack);
 * ``ridge_<target>_lambda_<l>``: ridge on progress and time bins, the attacker's speed at
-  7 lags, its hands', feet's and head's speeds at 3 lags, the partners' torso distance;
+  7 lags, its hands', feet's and head's speeds at 3 lags, the attacker's torso distance to the
+  defender's starting torso (live, the robot's place is known; the defender's own later steps
+  would leak its movement);
   target the defender's speed, each recording normalised (``norm``) or only centred
   (``raw``);
 * ``ridge_approach_lambda_<l>``: the same (``norm``) plus how the attacker's hands and feet
@@ -168,7 +170,7 @@ def prepared(data: pathlib.Path, dataset: str, interaction: str) -> dict:
         [np.linalg.norm(np.diff(p[:, grp], axis=0), axis=-1).mean(axis=1) * fps for grp in GROUPS]
         for p in actor
     ]
-    d = [np.linalg.norm(r.actor[1:, TORSO] - r.reactor[1:, TORSO], axis=-1) for r in recs]
+    d = [np.linalg.norm(r.actor[1:, TORSO] - r.reactor[:1, TORSO], axis=-1) for r in recs]
     progress = [np.concatenate([[0.0], np.cumsum(x)])[:-1] for x in a]
     return {"recs": recs, "reactor": reactor, "s": s, "a": a, "g": g, "d": d, "progress": progress}
 
