@@ -13,7 +13,9 @@ targets of issue 19 are checked on the pooled figures: speed correlation >= 0.3,
 amplitude in [0.7, 1.3], MPJPE <= 1.03 x the best baseline.
 
 Candidates (``--candidates``): ``default`` (``ModelConfig()``: the FNN blend with its
-response layer), ``default_rnn``, ``least_error`` (no response layer: the blend as it
+response layer, whose kind the validation part chooses), ``default_rnn``,
+``progress_template`` / ``timed_path`` (the default with that response kind only,
+``ModelConfig.response_kind``), ``least_error`` (no response layer: the blend as it
 was), ``delay_chosen`` (the default with its template's reaction delay chosen in 0-0.4 s
 with the layer's gains, ``ModelConfig.reaction_delay``), ``amplitude_first`` (the
 response layer asked for 0.7 whatever the error costs), ``paper_fnn`` / ``paper_rnn``
@@ -72,6 +74,8 @@ def candidates(time_limit: float, epochs: int | None) -> dict[str, ModelConfig]:
         "default": base,
         "default_rnn": replace(base, net="rnn"),
         "delay_chosen": replace(base, reaction_delay=0.4),
+        "progress_template": replace(base, response_kind="progress"),
+        "timed_path": replace(base, response_kind="timed"),
         "least_error": replace(base, min_amplitude=0.0, smoothing=0.0),
         "amplitude_first": replace(base, error_budget=1.0),
         "paper_fnn": paper_config("fnn", time_limit=time_limit),

@@ -58,7 +58,15 @@ from nao_duet.interaction.nets import (
 )
 from nao_duet.interaction.place import PLACE_DIM, ReactorPlace
 from nao_duet.interaction.posture import PostureSpace
-from nao_duet.interaction.response import ResponseLayer, alpha_for, choose, fit_template
+from nao_duet.interaction.response import (
+    PROGRESS_TEMPLATE,
+    TIMED_PATH,
+    ResponseLayer,
+    alpha_for,
+    choose,
+    fit_template,
+    fit_timed,
+)
 from nao_duet.interaction.response import progress_scale as _progress_scale
 from nao_duet.interaction.response import smooth as _smooth
 from nao_duet.interaction.ridge import RidgeMap
@@ -68,10 +76,11 @@ from nao_duet.interaction.train_lm import EpochRecord, LmConfig, TrainResult, tr
 from nao_duet.interaction.windows import history_windows
 
 FORMAT_NAME = "nao-duet-interaction-model"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 """Version of the model file layout; :func:`load_model` refuses anything newer (2 added
 the response layer, ``mapping.response.*``: a version-1 reader would drop it unseen; 3
-its reaction delay, a sixth ``mapping.response.params`` value)."""
+its reaction delay, a sixth ``mapping.response.params`` value; 4 its kind and the timed
+path's phase total, eight params, and ``mapping.response.speed_weights``)."""
 
 SHORTCUTS = ("blend", "ridge", "none")
 """How the mapping net is combined with the linear (ridge) map: a blend chosen on held-out
@@ -82,6 +91,15 @@ RIDGE_PENALTIES = ("grouped", "gcv")
 
 VALIDATION_SPLITS = ("participants", "recordings")
 """What the validation split holds out: whole participants, or whole recordings."""
+
+POSITION_JOINTS = 14
+"""Joints in the position features (:class:`~nao_duet.interaction.features.PositionFeatures`:
+the 14 non-torso joints, 3 values each)."""
+
+RESPONSE_KINDS = ("progress", "timed", "either")
+"""The response layer's kinds the choice may take: the attack-progress template, the timed
+defender path (:mod:`nao_duet.interaction.timed_path`), or whichever the validation part
+prefers."""
 
 REACTION_DELAY_STEP: float = 0.1
 """Step [s] of the reaction delays the response layer's choice tries (``reaction_delay``)."""
@@ -210,7 +228,7 @@ def paper_config(net: str, components: int = 4, **overrides: Any) -> ModelConfig
         )
     fixed = {"shortcut", "mirror", "actor_place", "trainer", "history", "hidden", "epochs"}
     fixed |= {"actor_components", "reactor_components", "linear_history", "variance"}
-    fixed |= {"min_amplitude", "smoothing", "error_budget", "reaction_delay"}
+    fixed |= {"min_amplitude", "smoothing", "error_budget", "reaction_delay", "response_kind"}
     changed = sorted(fixed & set(overrides))
     if changed:
         raise InteractionError(
@@ -326,14 +344,18 @@ class ModelConfig:
             (RMS deviation from its own mean over the recorded reactor's, pooled over
             the validation part): the response layer
             (:mod:`nao_duet.interaction.response`: a gain on the answer, a moving
-            average and the attack-progress template) takes, of the choices within
+            average and the timed defender path or the attack-progress template, see
+            ``response_kind``) takes, of the choices within
             ``error_budget`` that move that much on held-out people, the one with the
             least posture error (if none does, the one that moves most). Default 0.7: a
             model trained for the least error alone answers unseen people with about
             half a person's movement. 0 with ``smoothing`` 0: no response layer (the
             paper's net as it is).
         error_budget: How much more posture error than the least (relative, on the
-            validation part) the response layer may spend on movement.
+            validation part) the response layer may spend on movement. Default 5 %:
+            with the timed path, the held-out people's MPJPE stayed within 1.002 x the
+            best static baseline (issue 19, docs/results-interaction.md); at 8 % it
+            passed 1.03 x on SBU kicking.
         smoothing: Time constant in s of the answer's moving average, applied whenever
             the response layer changes the answer (the answer kept as it is is not
             smoothed: on clean synthetic punches the lag costs error). On the real
@@ -345,6 +367,14 @@ class ModelConfig:
             speed 0.2-0.4 s earlier correlating best with the defender's): the choice on
             the validation part tries 0 to this in steps of :data:`REACTION_DELAY_STEP`,
             with the gains and the smoothing. 0: in step with the attack.
+        response_kind: What the response layer adds to the answer (:data:`RESPONSE_KINDS`):
+            ``"progress"``, the training reactors' mean residual by the attack's progress;
+            ``"timed"``, their typical path played at the speed a causal predictor
+            expects of a defender (the default: on people never seen it times the
+            answer better, speed correlation 0.16 / 0.26 / 0.28 / 0.19 on SBU and K3HI
+            punching and kicking against the template's 0.10 / 0.15 / 0.18 / 0.22);
+            ``"either"``, the one the validation part's rule prefers. Files written
+            before this option read as ``"progress"``.
     """
 
     net: str = "fnn"
@@ -372,8 +402,9 @@ class ModelConfig:
     mirror: bool = True
     min_amplitude: float = 0.7
     smoothing: float = 0.1
-    error_budget: float = 0.03
+    error_budget: float = 0.05
     reaction_delay: float = 0.0
+    response_kind: str = "timed"
 
     def __post_init__(self) -> None:
         problems = self._type_problems()
@@ -409,6 +440,11 @@ class ModelConfig:
             problems.append(
                 f"ridge_penalty must be one of {', '.join(RIDGE_PENALTIES)}, "
                 f"got {self.ridge_penalty!r}"
+            )
+        if self.response_kind not in RESPONSE_KINDS:
+            problems.append(
+                f"response_kind must be one of {', '.join(RESPONSE_KINDS)},"
+                f" got {self.response_kind!r}"
             )
         if self.validation not in VALIDATION_SPLITS:
             problems.append(
@@ -484,6 +520,7 @@ class ModelConfig:
         values = {"mirror": False, "min_amplitude": 0.0, "smoothing": 0.0} | dict(data)
         values.setdefault("error_budget", 0.0)
         values.setdefault("reaction_delay", 0.0)
+        values.setdefault("response_kind", "progress")  # before the timed path
         if values.get("time_limit") is None:
             values["time_limit"] = math.inf
         try:
@@ -1291,6 +1328,8 @@ def fit_interaction_model(
             reactor_space.components,
             train_idx,
             val_idx,
+            # The timed path measures the reactor's speed as the evaluation does: joints.
+            POSITION_JOINTS if r_enc.kind == "positions" else 0,
         )
         mapping = replace(mapping, response=layer)
     metadata = {
@@ -1337,8 +1376,12 @@ def _fit_response(
     components: np.ndarray,
     train_idx: Sequence[int],
     val_idx: Sequence[int],
+    joints: int,
 ) -> tuple[ResponseLayer, dict[str, Any]]:
     """The response layer (:mod:`nao_duet.interaction.response`) and its record.
+
+    ``joints``: the reactor features are that many joints' positions (0: other features;
+    :func:`nao_duet.interaction.timed_path.feature_speed`).
 
     Gains and smoothing are chosen on the validation part with answers fitted without it
     (``held_out_answer``: the blend's parts trained on the training part); the template
@@ -1353,7 +1396,12 @@ def _fit_response(
     everything = range(len(actor_z))
     scale = _progress_scale([actor_z[i] for i in everything])
     record: dict[str, Any] = {}
-    gain, template_gain = 1.0, 0.0
+    gain, template_gain, kind = 1.0, 0.0, PROGRESS_TEMPLATE
+    kinds = {
+        "progress": (PROGRESS_TEMPLATE,),
+        "timed": (TIMED_PATH,),
+        "either": (PROGRESS_TEMPLATE, TIMED_PATH),
+    }[cfg.response_kind]
     if val_idx:
 
         def parts(indices: Sequence[int], truths: Sequence[np.ndarray]) -> tuple:
@@ -1371,14 +1419,21 @@ def _fit_response(
             [alpha],
             cfg.error_budget,
             delays,
+            kinds,
+            joints,
         )
-        gain, template_gain, alpha, delay = (
+        gain, template_gain, alpha, delay, kind = (
             choice.layer.gain,
             choice.layer.template_gain,
             choice.layer.alpha,
             choice.layer.delay,
+            choice.layer.kind,
         )
         record = choice.record
+    if kind == TIMED_PATH:  # refitted on every recording, as the template below
+        timed = fit_timed(actor_z, targets, components, joints, scale)
+        layer = replace(timed, gain=gain, template_gain=template_gain, alpha=alpha)
+        return layer, record | {"layer": layer.describe()}
     plain = [mapping.predict(actor_z[i], places[i]) for i in everything]
     residuals = [targets[i] - _smooth(plain[i], alpha) for i in everything]
     template = fit_template(actor_z, residuals, scale, delay=delay)

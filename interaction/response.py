@@ -24,7 +24,12 @@ mapping, in the reactor's posture space (that space's units), one frame at a tim
   held beyond the end ones: the part of the answer timed by the attack that the window
   map averages away.
 
-:func:`choose` picks ``gain``, ``template_gain`` and the smoothing (none or the
+``kind`` 1 (:mod:`nao_duet.interaction.timed_path`) swaps ``T(p_t)`` for the training
+defenders' typical path ``P(phi_t)``, played at the speed a causal predictor expects of
+a defender (``phi_t``: the phase that speed drives): the answer moves when and as fast
+as a defender is expected to, rather than in step with the attacker.
+
+:func:`choose` picks the kind, ``gain``, ``template_gain`` and the smoothing (none or the
 configured one, applied whenever the layer changes the answer) on participants held out
 of training. Movement and posture error pull
 against each other there: a moving answer pays error unless it is well timed. So the
@@ -40,10 +45,11 @@ chance, and a net that answers well (clean data) has nothing to gain from the la
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from nao_duet.interaction import timed_path
 from nao_duet.interaction.exceptions import InteractionError
 
 PROGRESS_BINS = 12
@@ -58,9 +64,22 @@ GAINS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
 TEMPLATE_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 """Gains on the progress template tried by :func:`choose`."""
 
-PARAMS = ("gain", "template_gain", "alpha", "progress_scale", "top", "delay")
+PARAMS = (
+    "gain",
+    "template_gain",
+    "alpha",
+    "progress_scale",
+    "top",
+    "delay",
+    "kind",
+    "phase_total",
+)
 """The layer's scalars, in the order they are stored (``mapping.response.params``; files
-written before ``delay`` hold the first five, read as delay 0)."""
+written before ``delay`` hold the first five, read as delay 0; before ``kind``, six, read
+as kind 0)."""
+
+PROGRESS_TEMPLATE, TIMED_PATH = 0, 1
+"""The layer's kinds: the template by the attack's progress, the timed defender path."""
 
 MAX_DELAY_FRAMES = 120
 """Longest reaction delay of the template [frames] (4 s at 30 Hz)."""
@@ -110,6 +129,12 @@ class ResponseLayer:
         delay: Reaction delay of the template [frames], 0 to :data:`MAX_DELAY_FRAMES`:
             it reads the progress of ``delay`` frames ago, so its movement follows the
             attacker's by that much (as a person's answer does).
+        kind: :data:`PROGRESS_TEMPLATE` (``template`` by the attack's progress) or
+            :data:`TIMED_PATH` (``template`` is the defenders' path, played at the
+            phase ``speed_weights`` and ``phase_total`` drive).
+        speed_weights: The timed path's speed predictor (:data:`timed_path.FEATURES`,);
+            empty for the progress template.
+        phase_total: The summed rate that runs the timed path once, > 0.
     """
 
     gain: float
@@ -119,12 +144,36 @@ class ResponseLayer:
     template: np.ndarray = field(repr=False)
     top: float = PROGRESS_TOP
     delay: int = 0
+    kind: int = PROGRESS_TEMPLATE
+    speed_weights: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    phase_total: float = 1.0
 
     def __post_init__(self) -> None:
         t = np.array(self.template, dtype=np.float64)
-        values = (self.gain, self.template_gain, self.alpha, self.progress_scale, self.top)
-        if not np.all(np.isfinite(values)) or not np.all(np.isfinite(t)):
+        w = np.array(self.speed_weights, dtype=np.float64).reshape(-1)
+        values = (
+            self.gain,
+            self.template_gain,
+            self.alpha,
+            self.progress_scale,
+            self.top,
+            self.phase_total,
+        )
+        if not (np.all(np.isfinite(values)) and np.all(np.isfinite(t)) and np.all(np.isfinite(w))):
             raise InteractionError("response layer holds NaN or infinite values")
+        if self.kind not in (PROGRESS_TEMPLATE, TIMED_PATH):
+            raise InteractionError(
+                f"response kind must be {PROGRESS_TEMPLATE} (progress template) or"
+                f" {TIMED_PATH} (timed path), got {self.kind}"
+            )
+        wanted = timed_path.FEATURES if self.kind == TIMED_PATH else 0
+        if w.size != wanted:
+            raise InteractionError(
+                f"response speed_weights must hold {wanted} values for kind {self.kind},"
+                f" got {w.size}"
+            )
+        if self.phase_total <= 0:
+            raise InteractionError(f"response phase_total must be > 0, got {self.phase_total}")
         if t.ndim != 2 or t.shape[0] < 1:
             raise InteractionError(f"response template must be (bins, dim), got {t.shape}")
         if not 0.0 <= self.alpha < 1.0:
@@ -137,8 +186,12 @@ class ResponseLayer:
                 f" got {self.delay}"
             )
         object.__setattr__(self, "delay", int(self.delay))
+        object.__setattr__(self, "kind", int(self.kind))
+        object.__setattr__(self, "phase_total", float(self.phase_total))
         t.setflags(write=False)
+        w.setflags(write=False)
         object.__setattr__(self, "template", t)
+        object.__setattr__(self, "speed_weights", w)
 
     @property
     def dim(self) -> int:
@@ -154,12 +207,20 @@ class ResponseLayer:
         frac = (position - low)[:, None]
         return self.template[low] * (1.0 - frac) + self.template[high] * frac
 
+    def shape_of(self, actor_postures: np.ndarray) -> np.ndarray:
+        """The template's part (T, dim) for one actor posture sequence (T, k), before gain."""
+        if self.kind == TIMED_PATH:
+            rate = timed_path.rates(actor_postures, self.progress_scale, self.speed_weights)
+            phase = timed_path.folded(np.cumsum(rate) / self.phase_total)
+            return timed_path.path_at(self.template, phase)
+        progress = delayed(path_length(actor_postures) * self.progress_scale, self.delay)
+        return self.template_at(progress)
+
     def apply(self, answers: np.ndarray, actor_postures: np.ndarray) -> np.ndarray:
         """One sequence's mapping answers (T, dim) and actor postures (T, k) -> (T, dim)."""
         out = self.gain * np.asarray(answers, dtype=np.float64)
         if self.template_gain:
-            progress = delayed(path_length(actor_postures) * self.progress_scale, self.delay)
-            out = out + self.template_gain * self.template_at(progress)
+            out = out + self.template_gain * self.shape_of(actor_postures)
         return smooth(out, self.alpha)
 
     def state(self) -> ResponseState:
@@ -167,9 +228,13 @@ class ResponseLayer:
         return ResponseState(self)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """``{"params": (6,), "template": (bins, dim)}`` (see :data:`PARAMS`)."""
+        """``{"params": (8,), "template": (bins, dim)}`` (see :data:`PARAMS`), and
+        ``"speed_weights"`` for the timed path."""
         params = np.array([getattr(self, name) for name in PARAMS], dtype=np.float64)
-        return {"params": params, "template": np.array(self.template)}
+        out = {"params": params, "template": np.array(self.template)}
+        if self.kind == TIMED_PATH:
+            out["speed_weights"] = np.array(self.speed_weights)
+        return out
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> ResponseLayer:
@@ -178,26 +243,32 @@ class ResponseLayer:
         Raises:
             InteractionError: Missing or malformed arrays.
         """
-        if set(arrays) != {"params", "template"}:
+        if set(arrays) not in ({"params", "template"}, {"params", "template", "speed_weights"}):
             raise InteractionError(
-                f"response layer needs arrays params and template, got {sorted(arrays)}"
+                "response layer needs arrays params and template (and speed_weights for"
+                f" the timed path), got {sorted(arrays)}"
             )
         params = np.asarray(arrays["params"], dtype=np.float64)
-        if params.shape not in ((len(PARAMS),), (len(PARAMS) - 1,)):
+        if params.shape not in ((len(PARAMS),), (6,), (5,)):
             raise InteractionError(
                 f"response params must be {len(PARAMS)} values ({', '.join(PARAMS)}),"
                 f" got shape {params.shape}"
             )
         values = dict(zip(PARAMS, (float(v) for v in params), strict=False))
-        delay = values.pop("delay", 0.0)
-        if delay != round(delay):
-            raise InteractionError(f"response delay must be whole frames, got {delay}")
-        return cls(template=arrays["template"], delay=int(delay), **values)
+        whole = {}
+        for name in ("delay", "kind"):
+            value = values.pop(name, 0.0)
+            if value != round(value):
+                raise InteractionError(f"response {name} must be a whole number, got {value}")
+            whole[name] = int(value)
+        weights = arrays.get("speed_weights", np.zeros(0))
+        return cls(template=arrays["template"], speed_weights=weights, **whole, **values)
 
     def describe(self) -> dict[str, Any]:
         """JSON-safe summary (for the model's metadata)."""
         return {name: float(getattr(self, name)) for name in PARAMS} | {
-            "bins": int(self.template.shape[0])
+            "bins": int(self.template.shape[0]),
+            "kind_name": "timed_path" if self.kind == TIMED_PATH else "progress_template",
         }
 
 
@@ -214,6 +285,13 @@ class ResponseState:
         self._per_progress = self._bins / layer.top
         self._template = layer.template
         self._delay = layer.delay
+        self._timed = (
+            timed_path.SpeedFeatureState(
+                layer.progress_scale, layer.speed_weights, layer.phase_total
+            )
+            if layer.kind == TIMED_PATH
+            else None
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -224,9 +302,13 @@ class ResponseState:
         # The path length of the last delay + 1 frames (a ring; the oldest is read).
         self._travels = [0.0] * (self._delay + 1)
         self._frame = 0
+        if self._timed is not None:
+            self._timed.reset()
 
     def step(self, answer: np.ndarray, actor_posture: np.ndarray) -> np.ndarray:
         """This frame's mapping answer (dim,) and actor posture (k,) -> the answer (dim,)."""
+        if self._timed is not None:
+            return self._step_timed(answer, actor_posture)
         if self._last is not None:
             step = actor_posture - self._last
             self._travel += float(np.sqrt(step @ step))
@@ -243,6 +325,22 @@ class ResponseState:
             low = int(position)
             frac = position - low
             high = min(low + 1, self._bins - 1)
+            shape = self._template[low] * (1.0 - frac) + self._template[high] * frac
+            raw = raw + self._template_gain * shape
+        if self._smoothed is None:
+            self._smoothed = raw
+        else:
+            self._smoothed = self._alpha * self._smoothed + (1.0 - self._alpha) * raw
+        return self._smoothed.copy()
+
+    def _step_timed(self, answer: np.ndarray, actor_posture: np.ndarray) -> np.ndarray:
+        phase = self._timed.step(actor_posture)
+        raw = self._gain * answer
+        if self._template_gain:
+            at = phase * (self._bins - 1)
+            low = min(int(at), self._bins - 1)
+            high = min(low + 1, self._bins - 1)
+            frac = at - low
             shape = self._template[low] * (1.0 - frac) + self._template[high] * frac
             raw = raw + self._template_gain * shape
         if self._smoothed is None:
@@ -291,6 +389,31 @@ def fit_template(
     return total[nearest] / count[nearest][:, None]
 
 
+def fit_timed(
+    actor_postures: Sequence[np.ndarray],
+    reactor_postures: Sequence[np.ndarray],
+    components: np.ndarray,
+    joints: int,
+    scale: float,
+) -> ResponseLayer:
+    """A timed-path layer (gain 1, no template gain, no smoothing) fitted on recordings.
+
+    Args:
+        actor_postures: Per recording, the actor's postures (T, k).
+        reactor_postures: Per recording, the recorded reactor's postures (T, dim).
+        components: The reactor space's back-projection (dim, D).
+        joints: Joints in the reactor features (see :func:`timed_path.feature_speed`).
+        scale: The progress scale (:func:`progress_scale`).
+    """
+    speeds = [timed_path.feature_speed(r, components, joints) for r in reactor_postures]
+    weights = timed_path.fit_speed_predictor(actor_postures, speeds, scale)
+    total = timed_path.phase_total(actor_postures, scale, weights)
+    path = timed_path.fit_path(reactor_postures, components, joints)
+    return ResponseLayer(
+        1.0, 0.0, 0.0, scale, path, kind=TIMED_PATH, speed_weights=weights, phase_total=total
+    )
+
+
 @dataclass(frozen=True)
 class Choice:
     """What :func:`choose` picked and why."""
@@ -322,6 +445,8 @@ def choose(
     alphas: Sequence[float],
     error_budget: float,
     delays: Sequence[int] = (0,),
+    kinds: Sequence[int] = (PROGRESS_TEMPLATE,),
+    joints: int = 0,
 ) -> Choice:
     """Pick the layer's gains and smoothing on held-out recordings.
 
@@ -336,9 +461,12 @@ def choose(
         min_amplitude: Least pooled amplitude wanted (0: the least-error answer).
         alphas: Moving-average weights tried.
         error_budget: Relative error above the least any choice makes that a choice
-            may cost for its movement (0.03: 3 %).
+            may cost for its movement (0.05: 5 %).
         delays: The template's reaction delays tried [frames] (see
             :class:`ResponseLayer`), chosen with the gains and the smoothing.
+        kinds: The layer kinds tried (:data:`PROGRESS_TEMPLATE`, :data:`TIMED_PATH`).
+        joints: For the timed path: the reactor features are that many joints' 3-D
+            positions (0: other features; see :func:`timed_path.feature_speed`).
 
     Returns:
         The layer (template fitted on ``train``) and the validation record.
@@ -348,7 +476,10 @@ def choose(
     v_answers, v_actors, v_truths = validation
     v_paths = [path_length(z) * scale for z in v_actors]
     rows: list[tuple[dict[str, Any], ResponseLayer]] = []
+    shapes: list[tuple[int, int, float, ResponseLayer, list[np.ndarray]]] = []
     for delay, alpha in [(d, a) for d in delays for a in alphas]:
+        if PROGRESS_TEMPLATE not in kinds:
+            break
         v_progress = [delayed(p, delay) for p in v_paths]
         smoothed = [smooth(a, alpha) for a in answers]
         template = fit_template(
@@ -356,8 +487,24 @@ def choose(
         )
         layer = ResponseLayer(1.0, 0.0, alpha, scale, template, delay=delay)
         # The moving average is linear: smooth each part once.
+        shapes.append(
+            (
+                PROGRESS_TEMPLATE,
+                delay,
+                alpha,
+                layer,
+                [smooth(layer.template_at(p), alpha) for p in v_progress],
+            )
+        )
+    if TIMED_PATH in kinds:
+        timed = fit_timed(actors, truths, components, joints, scale)
+        for alpha in alphas:
+            layer = replace(timed, alpha=alpha)
+            shapes.append(
+                (TIMED_PATH, 0, alpha, layer, [smooth(layer.shape_of(z), alpha) for z in v_actors])
+            )
+    for kind, delay, alpha, base, v_shapes in shapes:
         v_smoothed = [smooth(a, alpha) for a in v_answers]
-        v_shapes = [smooth(layer.template_at(p), alpha) for p in v_progress]
         for gain in GAINS:
             for template_gain in TEMPLATE_GAINS:
                 outputs = [
@@ -366,6 +513,7 @@ def choose(
                 ]
                 error, amplitude = _figures(outputs, v_truths, components)
                 row = {
+                    "kind": kind,
                     "delay": delay,
                     "alpha": alpha,
                     "gain": gain,
@@ -373,14 +521,20 @@ def choose(
                     "error": error,
                     "amplitude": amplitude,
                 }
-                layer = ResponseLayer(gain, template_gain, alpha, scale, template, delay=delay)
-                rows.append((row, layer))
+                rows.append((row, replace(base, gain=gain, template_gain=template_gain)))
     if not rows:
         raise InteractionError("response choice needs at least one smoothing to try")
     # The answer as it is (no smoothing either), for the rule below.
-    identity = ResponseLayer(1.0, 0.0, 0.0, scale, rows[0][1].template, delay=delays[0])
+    identity = replace(rows[0][1], gain=1.0, template_gain=0.0, alpha=0.0)
     error, amplitude = _figures(list(v_answers), v_truths, components)
-    row = {"delay": delays[0], "alpha": 0.0, "gain": 1.0, "template_gain": 0.0, "error": error}
+    row = {
+        "kind": identity.kind,
+        "delay": identity.delay,
+        "alpha": 0.0,
+        "gain": 1.0,
+        "template_gain": 0.0,
+        "error": error,
+    }
     rows.append((row | {"amplitude": amplitude}, identity))
     least = min(rows, key=lambda r: r[0]["error"])[0]
     within = [r for r in rows if r[0]["error"] <= (1.0 + error_budget) * least["error"]]

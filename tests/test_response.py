@@ -157,7 +157,7 @@ def test_layer_refuses_bad_values():
         ResponseLayer(1.0, 0.0, 1.0, 1.0, np.zeros((2, 2)))
     with pytest.raises(InteractionError, match="NaN or infinite"):
         ResponseLayer(np.nan, 0.0, 0.0, 1.0, np.zeros((2, 2)))
-    with pytest.raises(InteractionError, match="params must be 6 values"):
+    with pytest.raises(InteractionError, match="params must be 8 values"):
         ResponseLayer.from_arrays({"params": np.zeros(3), "template": np.zeros((2, 2))})
     with pytest.raises(InteractionError, match="delay must be a whole number of frames"):
         ResponseLayer(1.0, 0.0, 0.0, 1.0, np.zeros((2, 2)), delay=-1)
@@ -173,7 +173,10 @@ def test_default_model_has_the_layer_and_the_paper_preset_has_none(model):
     assert ModelConfig().responds and not paper_config("fnn").responds
     assert model.mapping.response is not None
     record = model.metadata["response"]
-    assert record["chosen"]["error"] <= 1.03 * record["least_error"]["error"] + 1e-12
+    assert (
+        record["chosen"]["error"]
+        <= (1 + model.config.error_budget) * record["least_error"]["error"] + 1e-12
+    )
     # Without the layer the mapping answers as before: the layer is what differs.
     actor = sparring_set("punching", (1.25,))[0].actor
     z = model.actor_postures(actor)
