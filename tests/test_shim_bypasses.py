@@ -370,6 +370,63 @@ def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_l
     assert outcome == "refused" or clamps.get("LElbowRoll", {}).get("velocity") == 1
 
 
+REST_ELBOW = -1.5
+"""LElbowRoll [rad] where the left arm is when it goes limp, before a whole-body rest()."""
+
+
+@pytest.mark.parametrize("route", ["legs limp", "crouched"])
+def test_a_first_keyframe_of_a_joint_limp_before_a_whole_body_rest(sim, start_shim, route):
+    # rest() sends the joints to NAOqi's rest posture, whose values the shim does not have;
+    # a joint limp before it keeps that posture (or its own last target) as NAOqi's
+    # target and goes there once stiff again. The power rules refuse rest() on a standing
+    # robot with stiff legs; the allowed routes: legs already limp (the simulated NAO's
+    # rest then sets the limp arm's target to its rest posture, Stand's -0.59 rad), or
+    # crouched (it rests where it is: the limp arm keeps the interpolation target it never
+    # reached). Before: the shim took the rest's answer for "every joint is where it is
+    # and heads nowhere", so a first keyframe just reachable from the measured angle,
+    # away from where the elbow was going, went through too fast.
+    shim = start_shim()
+    elbow = NAO_V6.joint("LElbowRoll")
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        if route == "crouched":
+            motion.wakeUp()
+            crouch = {"LHipPitch": -0.8, "RHipPitch": -0.8, "LKneePitch": 1.9, "RKneePitch": 1.9}
+            motion.angleInterpolationWithSpeed(list(crouch), list(crouch.values()), 0.5)
+            motion.setStiffnesses("LArm", 0.0)
+            motion.angleInterpolation("LElbowRoll", [REST_ELBOW], [0.5], True)  # never moves
+            sign, moved = -1.0, 0.05  # from StandInit's -1.05 down to -1.5, at max velocity
+        else:  # the robot as powered up: StandInit, every joint limp
+            motion.setStiffnesses("LArm", 1.0)
+            motion.angleInterpolationWithSpeed("LElbowRoll", REST_ELBOW, 1.0)
+            motion.setStiffnesses("LArm", 0.0)
+            # up to -0.59 at 0.3 of max velocity: far enough from -1.5 that the keyframe
+            # away from it stays in the joint's range
+            sign, moved = 1.0, 0.35
+        motion.rest()
+        assert max(leg_stiffness(sim)) == 0.0
+        start = motion.getAngles("LElbowRoll", True)[0]
+        motion.setStiffnesses("LArm", 1.0)  # no wakeUp, no posture: it goes to its target
+        wait_for(
+            lambda: sign * (motion.getAngles("LElbowRoll", True)[0] - start) > moved,
+            what="LElbowRoll to move",
+        )
+        measured = motion.getAngles("LElbowRoll", True)[0]
+        first = measured - sign * elbow.max_velocity * 0.05 * (1 - 1e-5)  # away from it
+        assert elbow.lower < first < elbow.upper
+        before = _velocity_clamps(session, "LElbowRoll")
+        try:
+            motion.angleInterpolation("LElbowRoll", [first], [0.05], True)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused"
+        clamped = _velocity_clamps(session, "LElbowRoll") - before
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == "refused" or clamped == 1
+
+
 def _velocity_clamps(session, joint: str) -> int:
     return session.call("Shim.getStatus")["clamps"].get(joint, {}).get("velocity", 0)
 

@@ -359,6 +359,40 @@ def test_a_step_waits_for_a_dependent_an_unanswered_call_may_still_move():
     assert net.clamps["RAnkleRoll"]["coupled"] >= 1
 
 
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_joint_heading_anywhere_after_a_rest_bounds_its_pair_and_its_first_keyframe(policy):
+    # After a whole-body rest() HeadYaw may be heading for NAOqi's rest posture, whose
+    # values the table has not: anywhere in its range (the pitch's own target known
+    # here). HeadPitch 0.3 is in range at the measured yaw 0 (up to 0.515) but not
+    # everywhere (0.200 at 1.527), and no first keyframe at 0.05 s is within reach of
+    # both ends of the yaw's range.
+    net = shim.SafetyNet(TABLE, policy)
+    base = list(NAO_V6.posture("StandInit"))
+    net.set_base(base, 0.0)
+    net.anywhere(["HeadYaw"])
+    net.invalidate()  # the rest moved them: a re-read base keeps where they may head
+    net.set_base(base, 0.0)
+    with pytest.raises(shim.ShimError) as info:
+        net.check_trajectory(["HeadYaw"], [[0.0]], [[0.05]], 1.0, {"HeadYaw": 0.0})
+    assert info.value.type_name == "SafetyRefused"
+    assert "-2.0857, 2.0857 rad" in str(info.value)
+    saved = net.save()
+    if policy == "refuse":
+        with pytest.raises(shim.ShimError) as info:
+            net.check_targets(["HeadPitch"], [0.3], 1.0)
+        assert "HeadYaw may still be moving to -2.0857 to 2.0857 rad" in str(info.value)
+    else:
+        joints, values = net.check_targets(["HeadPitch"], [0.3], 1.0)
+        assert joints == ["HeadPitch"] and values[0] <= _bound_over(0, -2.0857, 2.0857, 1)
+    net.restore(saved)
+    # A command to the yaw answered: NAOqi's new target replaces the rest posture's.
+    assert net.check_targets(["HeadYaw"], [0.0], 2.0) == (["HeadYaw"], [0.0])
+    assert net.check_targets(["HeadPitch"], [0.3], 3.0) == (["HeadPitch"], [0.3])
+    net.anywhere(["HeadYaw"])
+    net.settled()  # a stop, a posture or wakeUp ends it too
+    assert net.check_targets(["HeadPitch"], [0.2], 4.0) == (["HeadPitch"], [0.2])
+
+
 def _head_path_excess(lists, times, base):
     """Worst excess [rad] of HeadPitch over the coupled table along linear keyframes."""
     c = NAO_V6.coupled[0]

@@ -21,7 +21,9 @@ NAO of :mod:`nao_duet.robot.mock.physics`, whose servos follow them):
   linear between breakpoints) are clamped, as NAOqi would;
 - ``wakeUp``: stiffness 1 and StandInit; ``rest``: the low "Stand" posture, then stiffness
   0 (NAO's own rest posture, Crouch, has no joint values in the reference); a robot
-  already crouched (``CROUCH_KNEE_FRACTION``) rests where it is.
+  already crouched (``CROUCH_KNEE_FRACTION``) rests where it is. A joint that was limp
+  before a ``rest`` does not move, and keeps the rest posture (or, crouched, its own last
+  target) as its target: it goes there once stiff again, as any limp joint does.
 
 Blocking NAOqi calls (``angleInterpolation*``, ``goToPosture``, ``wakeUp``, ``rest``,
 ``stiffnessInterpolation``) wait for the motion when the simulator's own thread runs;

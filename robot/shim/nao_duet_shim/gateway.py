@@ -395,7 +395,15 @@ class Gateway(object):
             self.safety.invalidate(joints)
 
     def _blocking_motion(
-        self, heading, call, saved=None, joints=None, begun=False, moves=True, reach=None
+        self,
+        heading,
+        call,
+        saved=None,
+        joints=None,
+        begun=False,
+        moves=True,
+        reach=None,
+        keeps_targets=False,
     ):
         """Run ``call()``, a motion NAOqi times itself, with ``heading`` (``{joint: rad}``
         where it takes the joints, if known) known to the safety net meanwhile: from its
@@ -404,9 +412,15 @@ class Gateway(object):
         NAOqi refuses the motion (its targets are then no reference). ``joints``: those
         it moves (default: all). ``reach``: ``{joint: [rad, ...]}`` every angle it takes
         them through (default: ``heading``); a motion whose answer never came (a
-        timeout) may still be taking them there."""
+        timeout) may still be taking them there. A joint it moves to an end the table
+        has no values for (``rest()``, a posture without values) may be heading anywhere
+        in its range (:meth:`SafetyNet.anywhere`) when the answer never came, when a
+        posture answers that it did not get there (False), and, with ``keeps_targets``
+        (``rest()``: the robot ends limp), always."""
         if reach is None:
             reach = _as_lists(heading)
+        moved = self.table.names if joints is None else joints
+        unknown = [j for j in moved if j not in heading] if moves else []
         if not begun:
             with self._motion_lock:
                 self._begin_motion(heading, joints, moves, reach)
@@ -418,6 +432,7 @@ class Gateway(object):
                     self.safety.restore(saved)
                 if exc.type_name == TIMEOUT:
                     self.safety.unanswered(reach)
+                    self.safety.anywhere(unknown)
             raise
         else:
             if moves:
@@ -426,6 +441,8 @@ class Gateway(object):
                     # ... but a joint that did not get there (limp) keeps the end as
                     # NAOqi's target, and goes on to it once stiff again
                     self.safety.still_heading(_as_lists(heading))
+                    if keeps_targets or result is False:
+                        self.safety.anywhere(unknown)
             return result
         finally:
             with self._motion_lock:
@@ -544,6 +561,9 @@ class Gateway(object):
                     # rest(chain) only turns that chain's motors off: its targets stay
                     # the last commands, where it goes once stiff again.
                     moves=not args,
+                    # rest() ends limp: a joint it did not bring to the rest posture
+                    # (whose values the table has not) keeps it as NAOqi's target.
+                    keeps_targets=not args,
                 )
 
         return handler

@@ -222,6 +222,19 @@ class SafetyNet(object):
         of it ends or a stop."""
         self._widen(self._pending, targets)
 
+    def anywhere(self, joints):
+        """NAOqi may be taking ``joints`` to targets the shim has no values for: a
+        whole-body ``rest()`` sends them to NAOqi's rest posture, which a joint it did not
+        bring there (limp, or held back) keeps as its target and goes to once stiff again;
+        a posture without values whose answer never came goes on. Each counts as heading
+        anywhere in its range (the safe side: refusals and clamps), until a command to it
+        is answered, a motion of it ends or a stop (:meth:`settled`)."""
+        table = self.table
+        self._widen(
+            self._pending,
+            dict((j, [table.lower[table.index[j]], table.upper[table.index[j]]]) for j in joints),
+        )
+
     def settled(self, joints=None):
         """NAOqi answered a motion (or a stop) of ``joints`` (default: all): they are where
         it left them, heading for nothing an unanswered call asked for."""
