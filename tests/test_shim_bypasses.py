@@ -224,6 +224,51 @@ def test_a_coupled_command_while_its_pair_heads_for_an_unanswered_target(sim, st
         assert outcome == "refused"
 
 
+PITCH_OVERTAKEN = -0.75
+"""RAnklePitch [rad] of a setAngles answered while an earlier one (to -0.9) is still on its
+way: RAnkleRoll's range ends at 0.32 there, at 0.158 at -0.9."""
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_timed_out_command_that_reaches_naoqi_after_a_later_one_still_counts(
+    sim, start_shim, policy
+):
+    # setAngles(RAnklePitch, -0.9) times out (--call-timeout 0.1) and NAOqi takes it 0.6 s
+    # late, after setAngles(RAnklePitch, -0.75), which is answered at once; then
+    # setAngles(RAnkleRoll, 0.28), in range at -0.75. Before: the answer to -0.75 made the
+    # shim drop what the timed-out call may still do, and when it arrived the pitch went
+    # to -0.9 with the roll at 0.28 (a coupled_position violation). Its possible target
+    # counts until its own late answer has come.
+    shim = start_shim("--call-timeout", "0.1", "--policy", policy)
+    pitch = NAO_V6.index("RAnklePitch")
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        before = motion.getAngles("RAnklePitch", True)[0]
+        motion.setAngles("RAnklePitch", before, 0.05)  # answered: the velocity reference
+        time.sleep(0.3)  # so that the steps to -0.9 and -0.75 are within max velocity
+        _set_angles_taken_late(sim, motion, "RAnklePitch", PITCH_LATE, 0.05, 0.6)
+        motion.setAngles("RAnklePitch", PITCH_OVERTAKEN, 0.05)  # NAOqi takes it first
+        try:
+            motion.setAngles("RAnkleRoll", 0.28, 0.1)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            named = "RAnkleRoll" in exc.message and f"{PITCH_LATE:.6g}" in exc.message
+            outcome = "refused" if named else f"refused without naming it: {exc.message}"
+        clamps = session.call("Shim.getStatus")["clamps"]
+        wait_for(
+            lambda: abs(sim.snapshot()["target"][pitch] - PITCH_LATE) < 1e-9,
+            what="the timed-out setAngles to reach the simulated NAO",
+        )
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("RAnkleRoll", {}).get("coupled", 0) >= 1
+    else:
+        assert outcome == "refused"
+
+
 class _SlowKillAll:
     """The simulated NAO's backend, but NAOqi's answer to killAll comes 0.3 s late."""
 

@@ -266,7 +266,7 @@ def test_where_an_unanswered_call_may_take_a_joint_bounds_its_first_keyframe():
     base = list(NAO_V6.posture("StandInit"))
     base[yaw] = 0.1
     net.set_base(base, 0.0)
-    net.unanswered({"HeadYaw": [0.5]})
+    call = net.unanswered({"HeadYaw": [0.5]})
     net.invalidate(["HeadYaw"])  # a re-read base keeps what the call may do
     net.set_base(base, 0.0)
     reach = NAO_V6.joint("HeadYaw").max_velocity * 0.05 * (1 - shim.safety.KEYFRAME_MARGIN)
@@ -278,7 +278,8 @@ def test_where_an_unanswered_call_may_take_a_joint_bounds_its_first_keyframe():
         net.check_trajectory(["HeadYaw"], [[0.1]], [[0.02]], 0.0, {"HeadYaw": 0.1})
     assert info.value.type_name == "SafetyRefused"
     assert "HeadYaw is measured at 0.1 rad and may still be moving to 0.5 rad" in str(info.value)
-    net.settled(["HeadYaw"])  # its motion was answered: nothing more to fear
+    net.answered_late(call)  # NAOqi is done with it ...
+    net.settled(["HeadYaw"])  # ... and a motion sent after it was answered
     lists, _ = net.check_trajectory(["HeadYaw"], [[0.1]], [[0.02]], 0.0, {"HeadYaw": 0.1})
     assert lists == [[0.1]]
 
@@ -293,7 +294,7 @@ def test_a_step_is_within_reach_of_an_unanswered_setangles_too(policy):
     base = list(NAO_V6.posture("StandInit"))
     base[TABLE.index["HeadYaw"]] = -2.0
     net.set_base(base, 0.0)
-    net.unanswered({"HeadYaw": [2.0]}, reference=True)
+    call = net.unanswered({"HeadYaw": [2.0]}, reference=True)
     if policy == "refuse":
         with pytest.raises(shim.ShimError) as info:
             net.check_targets(["HeadYaw"], [-2.0], 1.2)
@@ -302,9 +303,52 @@ def test_a_step_is_within_reach_of_an_unanswered_setangles_too(policy):
         return
     joints, values = net.check_targets(["HeadYaw"], [-2.0], 1.2)
     assert values[0] == pytest.approx(2.0 - speed * net.tolerance / 2)
-    net.unanswered({"HeadYaw": [2.0]}, reference=True)
-    net.settled(["HeadYaw"])  # a motion of it was answered: the reference is known
+    net.answered_late(call)
+    net.settled(["HeadYaw"])  # NAOqi done with it, a motion of it answered: known
     assert net.check_targets(["HeadYaw"], [-2.0], 2.4) == (["HeadYaw"], [-2.0])
+
+
+def test_an_unanswered_call_counts_until_its_late_answer_and_a_command_after_it():
+    # setAngles(RAnklePitch, -0.9) timed out; NAOqi may take it after any later call, so
+    # a later command to the pitch, answered, does not end it; its late answer does not
+    # either (it may have come after that command): the next command after it does.
+    net = shim.SafetyNet(TABLE, "clamp")
+    pitch = TABLE.index["RAnklePitch"]
+    base = list(NAO_V6.posture("StandInit"))
+    net.set_base(base, 0.0)
+    call = net.unanswered({"RAnklePitch": [-0.9]}, reference=True)
+    net.check_targets(["RAnklePitch"], [-0.75], 1.0)  # answered; the call may come after
+    assert net._ends(pitch) == [-0.9]
+    net.settled()  # a stop, a posture: the same
+    assert net._ends(pitch) == [-0.9]
+    saved = net.save()
+    net.answered_late(call)  # NAOqi is done with it, maybe after -0.75
+    net.restore(saved)  # a command NAOqi refused puts back what it had dropped
+    assert net._ends(pitch) == [-0.9]
+    net.check_targets(["RAnklePitch"], [-0.75], 2.0)  # sent after the late answer
+    assert net._ends(pitch) == []
+    later = net.unanswered({"RAnklePitch": [-0.9]})
+    since = net.epoch()  # a motion of the pitch is sent ...
+    net.answered_late(later)  # ... and the call's late answer comes while it runs
+    net.settled(["RAnklePitch"], since)
+    assert net._ends(pitch) == [-0.9]
+    net.settled(["RAnklePitch"])
+    assert net._ends(pitch) == []
+
+
+def test_a_call_that_times_out_reports_its_late_end():
+    import threading
+
+    release = threading.Event()
+    with pytest.raises(shim.ShimError) as info:
+        shim.run_with_timeout(lambda: release.wait(5.0), 0.05, "ALMotion.setAngles")
+    assert info.value.type_name == "TimeoutError"
+    ended = threading.Event()
+    info.value.late.when_done(ended.set)
+    assert not ended.is_set()
+    release.set()
+    assert ended.wait(5.0)
+    info.value.late.when_done(lambda: None)  # already ended: runs at once
 
 
 def _bound_over(pair, x0, x1, side):
@@ -324,7 +368,7 @@ def test_a_coupled_target_holds_wherever_an_unanswered_call_may_take_its_pair(po
     base = list(NAO_V6.posture("StandInit"))
     base[TABLE.index["HeadYaw"]], base[TABLE.index["HeadPitch"]] = -0.2, 0.0
     net.set_base(base, 0.0)
-    net.unanswered({"HeadYaw": [1.6]})
+    call = net.unanswered({"HeadYaw": [1.6]})
     if policy == "refuse":
         with pytest.raises(shim.ShimError) as info:
             net.check_targets(["HeadPitch"], [0.21], 1.0)
@@ -336,7 +380,8 @@ def test_a_coupled_target_holds_wherever_an_unanswered_call_may_take_its_pair(po
     assert joints == ["HeadPitch"]
     assert _bound_over(0, -0.2, 1.6, 1) == pytest.approx(0.200015, abs=1e-4)
     assert values[0] <= 0.200015  # the table's HeadPitch maximum at HeadYaw 1.526988
-    net.settled(["HeadYaw"])  # its motion was answered: only where it is counts
+    net.answered_late(call)  # NAOqi is done with it, and a motion sent after it was
+    net.settled(["HeadYaw"])  # answered: only where it is counts
     assert net.check_targets(["HeadPitch"], [0.21], 2.0) == (["HeadPitch"], [0.21])
 
 

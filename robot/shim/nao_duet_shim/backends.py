@@ -36,14 +36,51 @@ def parse_host_port(text, what):
     return host, port
 
 
+class LateAnswer(object):
+    """The end of a NAOqi call that timed out, which NAOqi may still be running: the
+    ``TimeoutError`` carries it as ``late``. ``when_done(fn)`` runs ``fn()`` once the call
+    has ended (answered or failed, late), at once if it has; ``fn`` runs on whichever
+    thread ends the call, so it must not block."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._done = False
+        self._callbacks = []
+
+    def finish(self):
+        with self._lock:
+            self._done = True
+            callbacks, self._callbacks = self._callbacks, []
+        for fn in callbacks:
+            fn()
+
+    def when_done(self, fn):
+        with self._lock:
+            if not self._done:
+                self._callbacks.append(fn)
+                return
+        fn()
+
+
+def timeout_error(label, timeout, late):
+    """The ``TimeoutError`` of a call still running (``late``: its :class:`LateAnswer`)."""
+    exc = ShimError(
+        TIMEOUT, "%s did not return within %.3f s; is NAOqi busy or hung?" % (label, timeout)
+    )
+    exc.late = late
+    return exc
+
+
 def run_with_timeout(fn, timeout, label):
     """``fn()`` on a helper thread; its result, or ``TimeoutError`` after ``timeout`` s.
 
     For NAOqi's Python 2 SDK, whose proxies have no timeout of their own. A call that
-    times out keeps running on its (daemon) thread; its result is dropped.
+    times out keeps running on its (daemon) thread; its result is dropped, its end
+    reported through the error's ``late`` (:class:`LateAnswer`).
     """
     box = {}
     done = threading.Event()
+    late = LateAnswer()
 
     def target():
         try:
@@ -51,14 +88,13 @@ def run_with_timeout(fn, timeout, label):
         except BaseException as exc:  # handed to the caller's thread below
             box["error"] = exc
         done.set()
+        late.finish()
 
     worker = threading.Thread(target=target, name="naoqi-call")
     worker.daemon = True
     worker.start()
     if not done.wait(timeout):
-        raise ShimError(
-            TIMEOUT, "%s did not return within %.3f s; is NAOqi busy or hung?" % (label, timeout)
-        )
+        raise timeout_error(label, timeout, late)
     if "error" in box:
         exc = box["error"]
         if isinstance(exc, ShimError):
@@ -119,12 +155,13 @@ class QiBackend(object):
                 return fut.value(int(math.ceil(timeout * 1000)))
             except RuntimeError as exc:
                 if not fut.isFinished():
+                    # libqi finishes a remote call's future when NAOqi answers, cancel
+                    # or not (checked: a 0.5 s call cancelled at 0.1 s ran to its end
+                    # and finished the future then): that is when it is known done.
+                    late = LateAnswer()
+                    fut.addCallback(lambda _fut: late.finish())
                     fut.cancel()
-                    raise ShimError(
-                        TIMEOUT,
-                        "%s did not return within %.3f s; is NAOqi busy"
-                        " or hung?" % (label, timeout),
-                    )
+                    raise timeout_error(label, timeout, late)
                 raise ShimError(NAOQI_ERROR, "%s" % (exc,))
 
         return call

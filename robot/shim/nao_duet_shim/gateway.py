@@ -263,8 +263,10 @@ class Gateway(object):
             except ShimError as exc:
                 self.safety.restore(saved)  # NAOqi did not take it: keep the old reference
                 if exc.type_name == TIMEOUT:  # ... or took it and its answer never came
-                    self.safety.unanswered(
-                        dict((j, [v]) for j, v in zip(out_joints, out_values)), reference=True
+                    self._unanswered(
+                        exc,
+                        dict((j, [v]) for j, v in zip(out_joints, out_values)),
+                        reference=True,
                     )
                 raise
             self.safety.stamp_forwarded(out_joints, clock.monotonic())
@@ -421,9 +423,10 @@ class Gateway(object):
             reach = _as_lists(heading)
         moved = self.table.names if joints is None else joints
         unknown = [j for j in moved if j not in heading] if moves else []
-        if not begun:
-            with self._motion_lock:
+        with self._motion_lock:
+            if not begun:
                 self._begin_motion(heading, joints, moves, reach)
+            since = self.safety.epoch()  # the late answers taken before it is sent
         try:
             result = call()
         except ShimError as exc:
@@ -431,13 +434,12 @@ class Gateway(object):
                 if saved is not None:
                     self.safety.restore(saved)
                 if exc.type_name == TIMEOUT:
-                    self.safety.unanswered(reach)
-                    self.safety.anywhere(unknown)
+                    self._unanswered(exc, reach, anywhere=unknown)
             raise
         else:
             if moves:
                 with self._motion_lock:  # answered: the joints are where it left them,
-                    self.safety.settled(joints)
+                    self.safety.settled(joints, since)
                     # ... but a joint that did not get there (limp) keeps the end as
                     # NAOqi's target, and goes on to it once stiff again
                     self.safety.still_heading(_as_lists(heading))
@@ -452,6 +454,22 @@ class Gateway(object):
                 self.safety.unclaim(self.table.names if joints is None else joints)
                 if moves:
                     self.safety.invalidate(joints)
+
+    def _unanswered(self, exc, targets, reference=False, anywhere=()):
+        """A call that timed out (``exc``) may still take the joints to ``targets``
+        (:meth:`SafetyNet.unanswered`), even after calls sent later, until its late answer
+        comes (the backend's ``exc.late``); from a backend that cannot tell, for good."""
+        call = self.safety.unanswered(targets, reference=reference, anywhere=anywhere)
+        late = getattr(exc, "late", None)
+        if late is None:
+            LOG.warning(
+                "the %s backend cannot tell when a call that timed out ends: where it may"
+                " take %s counts until the shim restarts",
+                self.backend.name,
+                ", ".join(sorted(set(targets) | set(anywhere))) or "no joint",
+            )
+            return
+        late.when_done(lambda: self.safety.answered_late(call))
 
     # --- handlers: stiffness --------------------------------------------------------
     def _stiffness_values(self, values, what):

@@ -3,6 +3,7 @@
 
 from __future__ import absolute_import, division, print_function
 
+import collections
 import logging
 
 from .coupled import (
@@ -26,6 +27,21 @@ KEYFRAME_MARGIN = 1e-6
 """Relative margin [1] inside max velocity for keyframe segments (rounding)."""
 
 
+class Unanswered(object):
+    """A call whose answer never came (a timeout), which NAOqi may take late, even after
+    calls the shim sent later: ``spans`` ``{joint index: (lo, hi)}`` [rad] of where it may
+    take each joint; ``reference``: a ``setAngles`` (its targets may be NAOqi's velocity
+    reference); ``done``: the epoch in which its late answer was taken, None while NAOqi
+    may still be running it (:meth:`SafetyNet.answered_late`)."""
+
+    __slots__ = ("spans", "reference", "done")
+
+    def __init__(self, spans, reference):
+        self.spans = spans
+        self.reference = reference
+        self.done = None
+
+
 class SafetyNet(object):
     """Re-checks joint commands against the joint table before NAOqi sees them.
 
@@ -39,12 +55,15 @@ class SafetyNet(object):
     runs its joints are claimed (:meth:`claim`) and where it takes them is known
     (``heading``), and every angle it takes them through on the way (:meth:`passing`:
     an interpolation's keyframes). A call whose answer never came may still be moving its
-    joints (:meth:`unanswered`), and an answered motion's end stays NAOqi's target for a
-    joint that did not get there (a limp one goes on once stiff again,
-    :meth:`still_heading`): where they may take the joints stays known, through re-read
-    bases, until a command to them is answered, a motion of theirs ends or a stop
-    (:meth:`settled`). An unanswered ``setAngles`` may also be NAOqi's velocity reference,
-    taken as late as now: the next step must be within reach of it too.
+    joints (:meth:`unanswered`), NAOqi may even take it after calls sent later; an
+    answered motion's end stays NAOqi's target for a joint that did not get there (a limp
+    one goes on once stiff again, :meth:`still_heading`), and after a whole-body rest()
+    a joint may be heading anywhere (:meth:`anywhere`): where they may take the joints
+    stays known, through re-read bases, until a command to them is answered, a motion of
+    theirs ends or a stop (:meth:`settled`), for an unanswered call only one sent after
+    its late answer came (:meth:`answered_late`). An unanswered ``setAngles`` may also
+    be NAOqi's velocity reference, taken as late as now: the next step must be within
+    reach of it too.
 
     Policy ``clamp``: non-finite values hold the last command, positions are clamped to
     the limits (coupled tables included; the independent's step is shortened so that
@@ -76,11 +95,14 @@ class SafetyNet(object):
         self._slack = [tolerance] * n  # [s] of the velocity tolerance left per joint
         self.heading = {}  # joint -> where a motion NAOqi runs by itself takes it [rad]
         # (lo, hi) [rad] of the targets each joint may still be heading for that its base
-        # does not show: a call whose answer never came (NAOqi may have taken it late), an
-        # answered motion's end a limp joint never reached; kept when the base is re-read.
+        # does not show: an answered motion's end a limp joint never reached, anywhere
+        # after a rest(); kept when the base is re-read.
         self._pending = [None] * n
-        # (lo, hi) [rad] of the setAngles targets among them: maybe the velocity reference.
-        self._late = [None] * n
+        # Calls whose answer never came (Unanswered), each kept for a joint until a
+        # command or a motion of it, or a stop, sent after its late answer came.
+        self._unanswered = []
+        self._late_answers = collections.deque()  # Unanswered: answered late, any thread
+        self._epoch = 0  # counts the late answers taken
         # (lo, hi) [rad] of every angle a motion NAOqi runs now takes each joint through.
         self._through = [None] * n
         self.busy = {}  # joint -> motions NAOqi runs by itself on it now (refcount)
@@ -182,13 +204,18 @@ class SafetyNet(object):
             list(self._last_time),
             list(self._slack),
             list(self._pending),
-            list(self._late),
+            [(u, u.spans) for u in self._unanswered],
         )
 
     def restore(self, saved):
-        (self._last, self._ref, self._last_time, self._slack, self._pending, self._late) = (
-            list(x) for x in saved
+        """Back to :meth:`save`'s state; a call whose answer never came since stays."""
+        (self._last, self._ref, self._last_time, self._slack, self._pending) = (
+            list(x) for x in saved[:5]
         )
+        kept = [u for u, _ in saved[5]]
+        for u, spans in saved[5]:
+            u.spans = spans  # _forget_unanswered makes new dicts: these are as saved
+        self._unanswered = kept + [u for u in self._unanswered if u not in kept]
 
     def _widen(self, spans, targets):
         """Widen ``spans`` (per joint, ``(lo, hi)`` or None) to hold ``targets``
@@ -202,17 +229,70 @@ class SafetyNet(object):
                 lo, hi = spans[i] or (min(values), max(values))
                 spans[i] = (min([lo] + values), max([hi] + values))
 
-    def unanswered(self, targets, reference=False):
+    def unanswered(self, targets, reference=False, anywhere=()):
         """A call whose answer never came (a timeout): NAOqi may have taken it, late, and
-        be taking the joints to ``targets`` (``{joint: [rad, ...]}``) while the shim keeps
-        its last answered commands. Until a command to a joint is answered, or a motion or
-        a stop ends, its motions are checked from anywhere between where it is and these.
-        ``reference``: a ``setAngles``, whose targets may also be NAOqi's velocity
-        reference, taken as late as now.
+        be taking the joints to ``targets`` (``{joint: [rad, ...]}``; ``anywhere``: joints
+        it takes to an end the table has no values for, :meth:`anywhere`) while the shim
+        keeps its last answered commands, and it may take it after calls sent later.
+        Until its late answer has come (:meth:`answered_late`) and after that a command
+        to a joint is answered, a motion of it or a stop ends, the joint's motions are
+        checked from anywhere between where it is and these. ``reference``: a
+        ``setAngles``, whose targets may also be NAOqi's velocity reference, taken as late
+        as now.
+
+        Returns:
+            the :class:`Unanswered` call, for :meth:`answered_late`.
         """
-        self._widen(self._pending, targets)
-        if reference:
-            self._widen(self._late, targets)
+        spans = [None] * len(self._last)
+        self._widen(spans, targets)
+        self._widen(spans, self._ranges(anywhere))
+        call = Unanswered(dict((i, v) for i, v in enumerate(spans) if v is not None), reference)
+        if call.spans:
+            self._unanswered.append(call)
+        return call
+
+    def answered_late(self, call):
+        """The late answer of an :meth:`unanswered` ``call`` came: NAOqi is done with it.
+        Safe from any thread (libqi's, a backend's helper): it is taken under the
+        caller's serialisation at the next check (:meth:`epoch`)."""
+        self._late_answers.append(call)
+
+    def epoch(self):
+        """The late answers taken so far: a command or motion sent now follows them."""
+        while self._late_answers:
+            self._epoch += 1
+            self._late_answers.popleft().done = self._epoch
+        return self._epoch
+
+    def _forget_unanswered(self, indices, since):
+        """A command, a motion or a stop of joints ``indices``, sent at :meth:`epoch`
+        ``since``, answered: NAOqi's new targets replace those of the unanswered calls
+        that were done before it; a call that may still run after it keeps counting."""
+        self.epoch()
+        indices = set(indices)
+        kept = []
+        for u in self._unanswered:
+            if u.done is not None and u.done <= since and indices.intersection(u.spans):
+                u.spans = dict((i, v) for i, v in u.spans.items() if i not in indices)
+            if u.spans:
+                kept.append(u)
+        self._unanswered = kept
+
+    def _unanswered_span(self, i, reference=False):
+        """``(lo, hi)`` [rad] of the targets unanswered calls (only ``setAngles`` with
+        ``reference``) may take joint ``i`` to, or None."""
+        out = None
+        for u in self._unanswered:
+            span = u.spans.get(i)
+            if span is None or (reference and not u.reference):
+                continue
+            out = span if out is None else (min(out[0], span[0]), max(out[1], span[1]))
+        return out
+
+    def _ranges(self, joints):
+        """``{joint: [lower, upper]}`` [rad]: the range of each of ``joints``."""
+        table = self.table
+        return dict((j, [table.lower[table.index[j]], table.upper[table.index[j]]]) for j in joints)
 
     def still_heading(self, targets):
         """NAOqi answered a motion that takes the joints to ``targets`` (``{joint: [rad,
@@ -229,22 +309,21 @@ class SafetyNet(object):
         a posture without values whose answer never came goes on. Each counts as heading
         anywhere in its range (the safe side: refusals and clamps), until a command to it
         is answered, a motion of it ends or a stop (:meth:`settled`)."""
-        table = self.table
-        self._widen(
-            self._pending,
-            dict((j, [table.lower[table.index[j]], table.upper[table.index[j]]]) for j in joints),
-        )
+        self._widen(self._pending, self._ranges(joints))
 
-    def settled(self, joints=None):
-        """NAOqi answered a motion (or a stop) of ``joints`` (default: all): they are where
-        it left them, heading for nothing an unanswered call asked for."""
+    def settled(self, joints=None, since=None):
+        """NAOqi answered a motion (or a stop) of ``joints`` (default: all), sent at
+        :meth:`epoch` ``since`` (default: now): they are where it left them, heading for
+        nothing an unanswered call done before it asked for."""
+        since = self.epoch() if since is None else since
         if joints is None:
             self._pending = [None] * len(self._pending)
-            self._late = [None] * len(self._late)
+            self._forget_unanswered(range(len(self._pending)), since)
             return
-        for j in self._with_hip(joints):
-            self._pending[self.table.index[j]] = None
-            self._late[self.table.index[j]] = None
+        indices = [self.table.index[j] for j in self._with_hip(joints)]
+        for i in indices:
+            self._pending[i] = None
+        self._forget_unanswered(indices, since)
 
     def passing(self, reach):
         """A motion NAOqi runs by itself starts and takes the joints through every angle
@@ -262,7 +341,7 @@ class SafetyNet(object):
         """The ends [rad] of where joint ``i`` may still be heading that its base does not
         show (:meth:`unanswered`, :meth:`still_heading`, :meth:`passing`)."""
         out = []
-        for span in (self._pending[i], self._through[i]):
+        for span in (self._pending[i], self._through[i], self._unanswered_span(i)):
             if span is not None:
                 out.extend(v for v in span if v not in out)
         return out
@@ -386,7 +465,7 @@ class SafetyNet(object):
                         ),
                     )
                     v = _clip(v, ref - reach, ref + reach)
-            if check_velocity and self._late[i] is not None:
+            if check_velocity and self._unanswered_span(i, reference=True) is not None:
                 v = self._late_step(changes, j, v, now)
             new[j] = v
         if hip_conflict:  # one motor: LHipYawPitch wins, as on NAO
@@ -467,7 +546,7 @@ class SafetyNet(object):
                 self._slack[i] = self.tolerance
             self._last[i] = self._ref[i] = new[j]
             self._last_time[i] = reach
-            self._pending[i] = self._late[i] = None  # NAOqi's new target replaces them
+            self._pending[i] = None  # NAOqi's new target replaces them
         if new_master is not None:
             hip = index[master if master in new else slave]
             hip_time, hip_slack = self._last_time[hip], self._slack[hip]
@@ -475,14 +554,20 @@ class SafetyNet(object):
                 self._last[i] = self._ref[i] = new_master
                 self._last_time[i] = hip_time
                 self._slack[i] = hip_slack
-                self._pending[i] = self._late[i] = None
+                self._pending[i] = None
+        self._forget_commanded(out_joints + ([master] if new_master is not None else []))
         return out_joints, [new[j] for j in out_joints]
+
+    def _forget_commanded(self, joints):
+        """NAOqi's new targets for ``joints``, sent now, replace those of the unanswered
+        calls done before (the caller holds its serialisation until the answer)."""
+        self._forget_unanswered([self.table.index[j] for j in self._with_hip(joints)], self.epoch())
 
     def _late_window(self, i):
         """``(lo, hi)`` [rad]: the targets within max velocity × the tolerance of every
         setAngles target of joint ``i`` whose answer never came (NAOqi may have taken it
         just now: no dt), or None."""
-        late = self._late[i]
+        late = self._unanswered_span(i, reference=True)
         if late is None:
             return None
         w = self.table.max_velocity[i] * self.tolerance
@@ -500,7 +585,7 @@ class SafetyNet(object):
         lo, hi = self._late_window(i)
         if lo <= v <= hi:
             return v
-        late = self._late[i]
+        late = self._unanswered_span(i, reference=True)
         half = table.max_velocity[i] * self.tolerance / 2
         lo_r, hi_r = late[1] - half, late[0] + half
         if self._last_time[i] is not None:
@@ -850,14 +935,15 @@ class SafetyNet(object):
             self._last[i] = self._ref[i] = lists[j][-1]
             self._last_time[i] = now + times[j][-1]
             self._slack[i] = self.tolerance  # keyframes are checked exactly, no slack
-            self._pending[i] = self._late[i] = None
+            self._pending[i] = None
         if master in lists or slave in lists:
             driver = master if master in lists else slave
             for i in self._hip:
                 self._last[i] = self._ref[i] = lists[driver][-1]
                 self._last_time[i] = now + times[driver][-1]
                 self._slack[i] = self.tolerance
-                self._pending[i] = self._late[i] = None
+                self._pending[i] = None
+        self._forget_commanded(joints)
         return [lists[j] for j in joints], [times[j] for j in joints]
 
     def _verify_targets(self, new, out_joints, now, check_velocity):
