@@ -269,6 +269,45 @@ def test_a_timed_out_command_that_reaches_naoqi_after_a_later_one_still_counts(
         assert outcome == "refused"
 
 
+def test_a_motion_that_fails_late_keeps_the_other_joints_commands(sim, start_shim):
+    # Another client's angleInterpolation of LShoulderPitch times out (NAOqi takes it 1 s
+    # late, --motion-timeout 0.3) while this client streams HeadYaw from 0 to 1.5 rad.
+    # Before: the failed motion put back the safety net as it was at its check, the yaw's
+    # velocity reference too (0 rad, 0.5 s old), and -1.5 went through: a 3 rad step from
+    # the 1.5 NAOqi had (a velocity violation).
+    shim = start_shim("--motion-timeout", "0.3")
+    with connect(shim) as session, connect(shim) as other:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        sim.call(
+            "MockRobot.injectFault",
+            ["latency", {"seconds": 1.0, "methods": ["ALMotion.angleInterpolation"]}],
+        )
+        thread, box = in_thread(
+            lambda: other.service("ALMotion").angleInterpolation(
+                "LShoulderPitch", [1.2], [0.2], True
+            )
+        )
+        wait_for(lambda: shim.gateway.safety.busy, what="the interpolation to start")
+        yaw = 0.0
+        while thread.is_alive():
+            yaw = min(1.5, yaw + 0.04)  # 3.3 rad/s: within max velocity
+            motion.setAngles("HeadYaw", yaw, 1.0)
+            time.sleep(0.012)
+        thread.join(HANG_GUARD_S)
+        assert "TimeoutError" in str(box.get("error")), box
+        sim.call("MockRobot.clearFaults", [])
+        try:
+            motion.setAngles("HeadYaw", -1.5, 1.0)
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+        session.call("Shim.release")  # the stream's end: no watchdog
+        clamps = session.call("Shim.getStatus")["clamps"]
+    assert clamps.get("HeadYaw", {}).get("velocity", 0) >= 1
+    found = violations(sim)
+    assert found == [], str(found)
+
+
 class _SlowKillAll:
     """The simulated NAO's backend, but NAOqi's answer to killAll comes 0.3 s late."""
 

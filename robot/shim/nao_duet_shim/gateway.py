@@ -431,8 +431,8 @@ class Gateway(object):
             result = call()
         except ShimError as exc:
             with self._motion_lock:
-                if saved is not None:
-                    self.safety.restore(saved)
+                if saved is not None:  # its own joints: others may have moved meanwhile
+                    self.safety.restore(saved, moved)
                 if exc.type_name == TIMEOUT:
                     self._unanswered(exc, reach, anywhere=unknown)
             raise

@@ -207,11 +207,18 @@ class SafetyNet(object):
             [(u, u.spans) for u in self._unanswered],
         )
 
-    def restore(self, saved):
-        """Back to :meth:`save`'s state; a call whose answer never came since stays."""
-        (self._last, self._ref, self._last_time, self._slack, self._pending) = (
-            list(x) for x in saved[:5]
-        )
+    def restore(self, saved, joints=None):
+        """Back to :meth:`save`'s state for ``joints`` (default: all; a motion that failed
+        gives its own: others may have been commanded while it ran); a call whose answer
+        never came since stays."""
+        indices = range(len(self._last))
+        if joints is not None:
+            indices = [self.table.index[j] for j in self._with_hip(joints)]
+        for now, then in zip(
+            (self._last, self._ref, self._last_time, self._slack, self._pending), saved[:5]
+        ):
+            for i in indices:
+                now[i] = then[i]
         kept = [u for u, _ in saved[5]]
         for u, spans in saved[5]:
             u.spans = spans  # _forget_unanswered makes new dicts: these are as saved
