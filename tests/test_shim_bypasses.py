@@ -511,6 +511,34 @@ def test_a_first_keyframe_of_a_joint_limp_before_a_whole_body_rest(sim, start_sh
     assert outcome == "refused" or clamped == 1
 
 
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_command_beside_a_joint_limp_before_a_whole_body_rest(sim, start_shim, policy):
+    # The robot as powered up (every joint limp, so rest() cuts nothing), then rest(): the
+    # simulated NAO sets every target to its rest posture, Stand, and LAnkleRoll keeps
+    # Stand's -0.107 as its target while it stays limp at 0. Then only LAnklePitch is
+    # stiffened and sent to -1.1, where the roll's range ends at -0.083. Before: the shim
+    # checked the roll where it was measured (0), in range there, and the pitch went on
+    # beside the roll's target (a coupled_position violation).
+    shim = start_shim("--policy", policy)
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        motion.rest()
+        motion.setStiffnesses("LAnklePitch", 1.0)
+        try:
+            motion.angleInterpolationWithSpeed("LAnklePitch", -1.1, 0.3)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused" if "LAnkleRoll" in exc.message else exc.message
+        clamps = session.call("Shim.getStatus")["clamps"]
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("LAnkleRoll", {}).get("coupled", 0) >= 1
+    else:
+        assert outcome == "refused"
+
+
 def _velocity_clamps(session, joint: str) -> int:
     return session.call("Shim.getStatus")["clamps"].get(joint, {}).get("velocity", 0)
 
