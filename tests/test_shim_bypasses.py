@@ -224,6 +224,90 @@ def test_a_coupled_command_while_its_pair_heads_for_an_unanswered_target(sim, st
         assert outcome == "refused"
 
 
+PITCH_OVERTAKEN = -0.75
+"""RAnklePitch [rad] of a setAngles answered while an earlier one (to -0.9) is still on its
+way: RAnkleRoll's range ends at 0.32 there, at 0.158 at -0.9."""
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_timed_out_command_that_reaches_naoqi_after_a_later_one_still_counts(
+    sim, start_shim, policy
+):
+    # setAngles(RAnklePitch, -0.9) times out (--call-timeout 0.1) and NAOqi takes it 0.6 s
+    # late, after setAngles(RAnklePitch, -0.75), which is answered at once; then
+    # setAngles(RAnkleRoll, 0.28), in range at -0.75. Before: the answer to -0.75 made the
+    # shim drop what the timed-out call may still do, and when it arrived the pitch went
+    # to -0.9 with the roll at 0.28 (a coupled_position violation). Its possible target
+    # counts until its own late answer has come.
+    shim = start_shim("--call-timeout", "0.1", "--policy", policy)
+    pitch = NAO_V6.index("RAnklePitch")
+    with connect(shim) as session:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        before = motion.getAngles("RAnklePitch", True)[0]
+        motion.setAngles("RAnklePitch", before, 0.05)  # answered: the velocity reference
+        time.sleep(0.3)  # so that the steps to -0.9 and -0.75 are within max velocity
+        _set_angles_taken_late(sim, motion, "RAnklePitch", PITCH_LATE, 0.05, 0.6)
+        motion.setAngles("RAnklePitch", PITCH_OVERTAKEN, 0.05)  # NAOqi takes it first
+        try:
+            motion.setAngles("RAnkleRoll", 0.28, 0.1)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            named = "RAnkleRoll" in exc.message and f"{PITCH_LATE:.6g}" in exc.message
+            outcome = "refused" if named else f"refused without naming it: {exc.message}"
+        clamps = session.call("Shim.getStatus")["clamps"]
+        wait_for(
+            lambda: abs(sim.snapshot()["target"][pitch] - PITCH_LATE) < 1e-9,
+            what="the timed-out setAngles to reach the simulated NAO",
+        )
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("RAnkleRoll", {}).get("coupled", 0) >= 1
+    else:
+        assert outcome == "refused"
+
+
+def test_a_motion_that_fails_late_keeps_the_other_joints_commands(sim, start_shim):
+    # Another client's angleInterpolation of LShoulderPitch times out (NAOqi takes it 1 s
+    # late, --motion-timeout 0.3) while this client streams HeadYaw from 0 to 1.5 rad.
+    # Before: the failed motion put back the safety net as it was at its check, the yaw's
+    # velocity reference too (0 rad, 0.5 s old), and -1.5 went through: a 3 rad step from
+    # the 1.5 NAOqi had (a velocity violation).
+    shim = start_shim("--motion-timeout", "0.3")
+    with connect(shim) as session, connect(shim) as other:
+        motion = session.service("ALMotion")
+        motion.wakeUp()
+        sim.call(
+            "MockRobot.injectFault",
+            ["latency", {"seconds": 1.0, "methods": ["ALMotion.angleInterpolation"]}],
+        )
+        thread, box = in_thread(
+            lambda: other.service("ALMotion").angleInterpolation(
+                "LShoulderPitch", [1.2], [0.2], True
+            )
+        )
+        wait_for(lambda: shim.gateway.safety.busy, what="the interpolation to start")
+        yaw = 0.0
+        while thread.is_alive():
+            yaw = min(1.5, yaw + 0.04)  # 3.3 rad/s: within max velocity
+            motion.setAngles("HeadYaw", yaw, 1.0)
+            time.sleep(0.012)
+        thread.join(HANG_GUARD_S)
+        assert "TimeoutError" in str(box.get("error")), box
+        sim.call("MockRobot.clearFaults", [])
+        try:
+            motion.setAngles("HeadYaw", -1.5, 1.0)
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+        session.call("Shim.release")  # the stream's end: no watchdog
+        clamps = session.call("Shim.getStatus")["clamps"]
+    assert clamps.get("HeadYaw", {}).get("velocity", 0) >= 1
+    found = violations(sim)
+    assert found == [], str(found)
+
+
 class _SlowKillAll:
     """The simulated NAO's backend, but NAOqi's answer to killAll comes 0.3 s late."""
 
@@ -368,6 +452,91 @@ def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_l
     found = violations(sim)
     assert found == [], str(found)
     assert outcome == "refused" or clamps.get("LElbowRoll", {}).get("velocity") == 1
+
+
+REST_ELBOW = -1.5
+"""LElbowRoll [rad] where the left arm is when it goes limp, before a whole-body rest()."""
+
+
+@pytest.mark.parametrize("route", ["legs limp", "crouched"])
+def test_a_first_keyframe_of_a_joint_limp_before_a_whole_body_rest(sim, start_shim, route):
+    # rest() sends the joints to NAOqi's rest posture, whose values the shim does not have;
+    # a joint limp before it keeps that posture (or its own last target) as NAOqi's
+    # target and goes there once stiff again. The power rules refuse rest() on a standing
+    # robot with stiff legs; the allowed routes: legs already limp (the simulated NAO's
+    # rest then sets the limp arm's target to its rest posture, Stand's -0.59 rad), or
+    # crouched (it rests where it is: the limp arm keeps the interpolation target it never
+    # reached). Before: the shim took the rest's answer for "every joint is where it is
+    # and heads nowhere", so a first keyframe just reachable from the measured angle,
+    # away from where the elbow was going, went through too fast.
+    shim = start_shim()
+    elbow = NAO_V6.joint("LElbowRoll")
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        if route == "crouched":
+            motion.wakeUp()
+            crouch = {"LHipPitch": -0.8, "RHipPitch": -0.8, "LKneePitch": 1.9, "RKneePitch": 1.9}
+            motion.angleInterpolationWithSpeed(list(crouch), list(crouch.values()), 0.5)
+            motion.setStiffnesses("LArm", 0.0)
+            motion.angleInterpolation("LElbowRoll", [REST_ELBOW], [0.5], True)  # never moves
+            sign, moved = -1.0, 0.05  # from StandInit's -1.05 down to -1.5, at max velocity
+        else:  # the robot as powered up: StandInit, every joint limp
+            motion.setStiffnesses("LArm", 1.0)
+            motion.angleInterpolationWithSpeed("LElbowRoll", REST_ELBOW, 1.0)
+            motion.setStiffnesses("LArm", 0.0)
+            # up to -0.59 at 0.3 of max velocity: far enough from -1.5 that the keyframe
+            # away from it stays in the joint's range
+            sign, moved = 1.0, 0.35
+        motion.rest()
+        assert max(leg_stiffness(sim)) == 0.0
+        start = motion.getAngles("LElbowRoll", True)[0]
+        motion.setStiffnesses("LArm", 1.0)  # no wakeUp, no posture: it goes to its target
+        wait_for(
+            lambda: sign * (motion.getAngles("LElbowRoll", True)[0] - start) > moved,
+            what="LElbowRoll to move",
+        )
+        measured = motion.getAngles("LElbowRoll", True)[0]
+        first = measured - sign * elbow.max_velocity * 0.05 * (1 - 1e-5)  # away from it
+        assert elbow.lower < first < elbow.upper
+        before = _velocity_clamps(session, "LElbowRoll")
+        try:
+            motion.angleInterpolation("LElbowRoll", [first], [0.05], True)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused"
+        clamped = _velocity_clamps(session, "LElbowRoll") - before
+    found = violations(sim)
+    assert found == [], str(found)
+    assert outcome == "refused" or clamped == 1
+
+
+@pytest.mark.parametrize("policy", ["clamp", "refuse"])
+def test_a_coupled_command_beside_a_joint_limp_before_a_whole_body_rest(sim, start_shim, policy):
+    # The robot as powered up (every joint limp, so rest() cuts nothing), then rest(): the
+    # simulated NAO sets every target to its rest posture, Stand, and LAnkleRoll keeps
+    # Stand's -0.107 as its target while it stays limp at 0. Then only LAnklePitch is
+    # stiffened and sent to -1.1, where the roll's range ends at -0.083. Before: the shim
+    # checked the roll where it was measured (0), in range there, and the pitch went on
+    # beside the roll's target (a coupled_position violation).
+    shim = start_shim("--policy", policy)
+    with connect(shim, timeout=30.0) as session:
+        motion = session.service("ALMotion")
+        motion.rest()
+        motion.setStiffnesses("LAnklePitch", 1.0)
+        try:
+            motion.angleInterpolationWithSpeed("LAnklePitch", -1.1, 0.3)
+            outcome = "forwarded"
+        except RemoteError as exc:
+            assert exc.type_name == "SafetyRefused", exc
+            outcome = "refused" if "LAnkleRoll" in exc.message else exc.message
+        clamps = session.call("Shim.getStatus")["clamps"]
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get("LAnkleRoll", {}).get("coupled", 0) >= 1
+    else:
+        assert outcome == "refused"
 
 
 def _velocity_clamps(session, joint: str) -> int:

@@ -263,8 +263,10 @@ class Gateway(object):
             except ShimError as exc:
                 self.safety.restore(saved)  # NAOqi did not take it: keep the old reference
                 if exc.type_name == TIMEOUT:  # ... or took it and its answer never came
-                    self.safety.unanswered(
-                        dict((j, [v]) for j, v in zip(out_joints, out_values)), reference=True
+                    self._unanswered(
+                        exc,
+                        dict((j, [v]) for j, v in zip(out_joints, out_values)),
+                        reference=True,
                     )
                 raise
             self.safety.stamp_forwarded(out_joints, clock.monotonic())
@@ -395,7 +397,15 @@ class Gateway(object):
             self.safety.invalidate(joints)
 
     def _blocking_motion(
-        self, heading, call, saved=None, joints=None, begun=False, moves=True, reach=None
+        self,
+        heading,
+        call,
+        saved=None,
+        joints=None,
+        begun=False,
+        moves=True,
+        reach=None,
+        keeps_targets=False,
     ):
         """Run ``call()``, a motion NAOqi times itself, with ``heading`` (``{joint: rad}``
         where it takes the joints, if known) known to the safety net meanwhile: from its
@@ -404,28 +414,37 @@ class Gateway(object):
         NAOqi refuses the motion (its targets are then no reference). ``joints``: those
         it moves (default: all). ``reach``: ``{joint: [rad, ...]}`` every angle it takes
         them through (default: ``heading``); a motion whose answer never came (a
-        timeout) may still be taking them there."""
+        timeout) may still be taking them there. A joint it moves to an end the table
+        has no values for (``rest()``, a posture without values) may be heading anywhere
+        in its range (:meth:`SafetyNet.anywhere`) when the answer never came, when a
+        posture answers that it did not get there (False), and, with ``keeps_targets``
+        (``rest()``: the robot ends limp), always."""
         if reach is None:
             reach = _as_lists(heading)
-        if not begun:
-            with self._motion_lock:
+        moved = self.table.names if joints is None else joints
+        unknown = [j for j in moved if j not in heading] if moves else []
+        with self._motion_lock:
+            if not begun:
                 self._begin_motion(heading, joints, moves, reach)
+            since = self.safety.epoch()  # the late answers taken before it is sent
         try:
             result = call()
         except ShimError as exc:
             with self._motion_lock:
-                if saved is not None:
-                    self.safety.restore(saved)
+                if saved is not None:  # its own joints: others may have moved meanwhile
+                    self.safety.restore(saved, moved)
                 if exc.type_name == TIMEOUT:
-                    self.safety.unanswered(reach)
+                    self._unanswered(exc, reach, anywhere=unknown)
             raise
         else:
             if moves:
                 with self._motion_lock:  # answered: the joints are where it left them,
-                    self.safety.settled(joints)
+                    self.safety.settled(joints, since)
                     # ... but a joint that did not get there (limp) keeps the end as
                     # NAOqi's target, and goes on to it once stiff again
                     self.safety.still_heading(_as_lists(heading))
+                    if keeps_targets or result is False:
+                        self.safety.anywhere(unknown)
             return result
         finally:
             with self._motion_lock:
@@ -435,6 +454,22 @@ class Gateway(object):
                 self.safety.unclaim(self.table.names if joints is None else joints)
                 if moves:
                     self.safety.invalidate(joints)
+
+    def _unanswered(self, exc, targets, reference=False, anywhere=()):
+        """A call that timed out (``exc``) may still take the joints to ``targets``
+        (:meth:`SafetyNet.unanswered`), even after calls sent later, until its late answer
+        comes (the backend's ``exc.late``); from a backend that cannot tell, for good."""
+        call = self.safety.unanswered(targets, reference=reference, anywhere=anywhere)
+        late = getattr(exc, "late", None)
+        if late is None:
+            LOG.warning(
+                "the %s backend cannot tell when a call that timed out ends: where it may"
+                " take %s counts until the shim restarts",
+                self.backend.name,
+                ", ".join(sorted(set(targets) | set(anywhere))) or "no joint",
+            )
+            return
+        late.when_done(lambda: self.safety.answered_late(call))
 
     # --- handlers: stiffness --------------------------------------------------------
     def _stiffness_values(self, values, what):
@@ -544,6 +579,9 @@ class Gateway(object):
                     # rest(chain) only turns that chain's motors off: its targets stay
                     # the last commands, where it goes once stiff again.
                     moves=not args,
+                    # rest() ends limp: a joint it did not bring to the rest posture
+                    # (whose values the table has not) keeps it as NAOqi's target.
+                    keeps_targets=not args,
                 )
 
         return handler
