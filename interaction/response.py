@@ -477,9 +477,11 @@ def choose(
     v_paths = [path_length(z) * scale for z in v_actors]
     rows: list[tuple[dict[str, Any], ResponseLayer]] = []
     shapes: list[tuple[int, int, float, ResponseLayer, list[np.ndarray]]] = []
-    for delay, alpha in [(d, a) for d in delays for a in alphas]:
-        if PROGRESS_TEMPLATE not in kinds:
-            break
+    unknown = sorted(set(kinds) - {PROGRESS_TEMPLATE, TIMED_PATH})
+    if unknown:
+        raise InteractionError(f"response choice: unknown kinds {unknown}")
+    tried = [(d, a) for d in delays for a in alphas] if PROGRESS_TEMPLATE in kinds else []
+    for delay, alpha in tried:
         v_progress = [delayed(p, delay) for p in v_paths]
         smoothed = [smooth(a, alpha) for a in answers]
         template = fit_template(

@@ -29,7 +29,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from nao_duet.interaction.exceptions import InteractionError
 from scipy.ndimage import gaussian_filter1d
 
 PROGRESS_BINS = 36
@@ -165,9 +164,8 @@ def fit_path(
 ) -> np.ndarray:
     """The defenders' mean posture by their own movement fraction (:data:`PATH_POINTS`, dim),
     resampled by its length in the feature space (as :func:`feature_speed` measures it).
-
-    Raises:
-        InteractionError: No recording moves.
+    Where no defender moves, the path stays at the posture space's origin (their mean
+    posture): the layer then adds nothing.
     """
     dim = reactor_postures[0].shape[1]
     total, count = np.zeros((PATH_BINS, dim)), np.zeros(PATH_BINS)
@@ -180,12 +178,14 @@ def fit_path(
         np.add.at(count, index, 1.0)
     filled = np.flatnonzero(count)
     if filled.size == 0:
-        raise InteractionError("timed path: no training reactor moves")
+        return np.zeros((PATH_POINTS, dim))
     nearest = filled[np.abs(np.arange(PATH_BINS)[:, None] - filled[None, :]).argmin(axis=1)]
     path = gaussian_filter1d(total[nearest] / count[nearest][:, None], PATH_SMOOTHING, axis=0)
     fine_at = np.linspace(0.0, PATH_BINS - 1.0, _FINE)
     fine = np.stack([np.interp(fine_at, np.arange(PATH_BINS), path[:, j]) for j in range(dim)], 1)
     length = np.concatenate([[0.0], np.cumsum(feature_speed(fine, components, joints))])
+    if length[-1] <= 1e-12:  # the defenders' moves average out to standing
+        return np.repeat(fine[:1], PATH_POINTS, axis=0)
     even = np.linspace(0.0, length[-1], PATH_POINTS)
     return np.stack([np.interp(even, length, fine[:, j]) for j in range(dim)], axis=1)
 

@@ -176,3 +176,21 @@ def test_a_timed_model_saves_loads_and_answers_live_as_in_batch(tmp_path):
 def test_a_bad_response_kind_is_a_clear_error():
     with pytest.raises(InteractionError, match="response_kind must be one of progress, timed"):
         ModelConfig(response_kind="fast")
+
+
+def test_defenders_that_never_move_give_a_path_that_adds_nothing():
+    actors, _ = _pairs(4)
+    standing = [np.zeros((len(a), 2)) for a in actors]
+    layer = fit_timed(actors, standing, np.eye(2), 0, progress_scale(actors))
+    np.testing.assert_array_equal(layer.template, np.zeros((timed_path.PATH_POINTS, 2)))
+    answers = np.ones((len(actors[0]), 2))
+    np.testing.assert_allclose(
+        replace(layer, template_gain=2.0).apply(answers, actors[0]), answers, atol=1e-12
+    )
+
+
+def test_the_choice_refuses_an_unknown_kind():
+    actors, defenders = _pairs(4)
+    part = (defenders, actors, defenders)
+    with pytest.raises(InteractionError, match=r"unknown kinds \[7\]"):
+        choose(part, part, np.eye(2), 0.7, [0.0], 0.03, kinds=(7,))
