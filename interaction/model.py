@@ -372,7 +372,7 @@ class ModelConfig:
             ``"timed"``, their typical path played at the speed a causal predictor
             expects of a defender (the default: on people never seen it times the
             answer better, speed correlation 0.16 / 0.26 / 0.28 / 0.19 on SBU and K3HI
-            punching and kicking against the template's 0.10 / 0.15 / 0.18 / 0.22);
+            punching and kicking against the template's 0.10 / 0.15 / 0.16 / 0.22);
             ``"either"``, the one the validation part's rule prefers. Files written
             before this option read as ``"progress"``.
     """

@@ -20,8 +20,11 @@ phase ``phi_t = sum(rate) / total`` (``total``: a high percentile of the trainin
 recordings' sums, so that a typical answer runs the path once), folded back and forth
 over ``[0, 1]`` so that a long interaction keeps moving, and the shape ``P(phi_t)``. So
 the answer moves when a defender is expected to, at the speed expected, along the way
-defenders move. Measured on people never seen, pooled (issue 19, docs/results-interaction.md):
-it doubles the speed correlation of the progress template on SBU and K3HI punching.
+defenders move. Measured on people never seen, pooled (issue 19,
+docs/results-interaction.md): it raised the answer's speed correlation from the progress
+template's 0.10 / 0.15 / 0.16 to 0.155 / 0.26 / 0.28 on SBU punching, SBU kicking and
+K3HI punching (K3HI kicking: 0.22 -> 0.19), and the answer follows the attack by
+0.23-0.33 s there, as a person's does.
 """
 
 from __future__ import annotations
@@ -208,7 +211,7 @@ class SpeedFeatureState:
         self._w = np.asarray(weights, dtype=np.float64)
         self._total = total
         self._first = PROGRESS_BINS + TIME_BINS
-        self._ring = len(SPEED_LAGS) and max(SPEED_LAGS) + 1
+        self._ring = max(SPEED_LAGS) + 1  # the lagged values still read
         self.reset()
 
     def reset(self) -> None:
