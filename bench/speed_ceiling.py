@@ -25,7 +25,10 @@ correlation (within-recording deviations, summed over recordings):
   approach (features standardised);
 * ``ridge_other_dataset_lambda_<l>``: the ``norm`` ridge with the other dataset's
   recordings of the same interaction added to every training fold (SBU's to K3HI's and
-  back; both are 15-joint Kinect skeletons).
+  back; both are 15-joint Kinect skeletons);
+* ``kernel_ridge_gamma_<g>``: kernel ridge with a Gaussian kernel ``exp(-g |x - x'|^2)`` on
+  the ``norm`` ridge's inputs, standardised (penalty 10): a nonlinear map of the same
+  inputs.
 
 The best of these (``best_causal_predictor``, with its name and a 95 % bootstrap interval
 over recordings) is chosen on the test folds themselves, so it is an optimistic figure.
@@ -70,6 +73,8 @@ GROUPS = [
 ]
 HEAD = HUMAN_INDEX["head"]
 APPROACH_LAGS = (0, 3, 6, 9, 12)
+KERNEL_GAMMAS = (0.002, 0.01)
+KERNEL_PENALTY = 10.0
 
 
 def folds(recordings):
@@ -192,6 +197,22 @@ def ridge_pairs(x_of, train, test, y_of, lam, extra=(), standardise=False):
     return [(((x_of(i) - mean) / sd) @ w, i) for i in test]
 
 
+def _gaussian(a: np.ndarray, b: np.ndarray, gamma: float) -> np.ndarray:
+    squared = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None] - 2.0 * a @ b.T
+    return np.exp(-gamma * np.maximum(squared, 0.0))
+
+
+def kernel_ridge(train_x, train_y, test_x, gamma, penalty=KERNEL_PENALTY):
+    """Kernel ridge (Gaussian kernel) on standardised inputs; one prediction per test set."""
+    x = np.concatenate(train_x)
+    mean, sd = x.mean(axis=0), x.std(axis=0) + 1e-9
+    x = (x - mean) / sd
+    weights = np.linalg.solve(
+        _gaussian(x, x, gamma) + penalty * np.eye(len(x)), train_y - train_y.mean()
+    )
+    return [_gaussian((t - mean) / sd, x, gamma) @ weights for t in test_x]
+
+
 def run_case(data: pathlib.Path, case: str) -> dict:
     dataset, interaction = case.split("/")
     own = prepared(data, dataset, interaction)
@@ -265,6 +286,18 @@ def run_case(data: pathlib.Path, case: str) -> dict:
         for name, got in (("approach", pairs), ("other_dataset", crossed)):
             out[f"ridge_{name}_lambda_{lam:g}"] = pooled(got)
             kept[f"ridge_{name}_lambda_{lam:g}"] = interval(got)
+    for gamma in KERNEL_GAMMAS:
+        pairs = []
+        for train, test in folds(recs):
+            median = float(np.median([progress[i][-1] for i in train]))
+            x = [features(a[i], median, g[i], d[i])[:, :-1] for i in train]
+            y = np.concatenate([normalised(s[i]) for i in train])
+            found = kernel_ridge(
+                x, y, [features(a[i], median, g[i], d[i])[:, :-1] for i in test], gamma
+            )
+            pairs += [(p, s[i]) for p, i in zip(found, test, strict=True)]
+        out[f"kernel_ridge_gamma_{gamma:g}"] = pooled(pairs)
+        kept[f"kernel_ridge_gamma_{gamma:g}"] = interval(pairs)
     best = max(kept, key=out.get)
     out["best_causal_predictor"] = out[best]
     out["best_causal_predictor_name"] = best
