@@ -51,6 +51,21 @@ from typing import Any
 import numpy as np
 from nao_duet.interaction import timed_path
 from nao_duet.interaction.exceptions import InteractionError
+from nao_duet.interaction.sequences import delayed, path_length, smooth
+
+__all__ = [  # delayed, path_length and smooth are the layer's time operations, kept here too
+    "Choice",
+    "ResponseLayer",
+    "ResponseState",
+    "alpha_for",
+    "choose",
+    "delayed",
+    "fit_template",
+    "fit_timed",
+    "path_length",
+    "progress_scale",
+    "smooth",
+]
 
 PROGRESS_BINS = 12
 """Bins of the progress template over ``[0, PROGRESS_TOP]``."""
@@ -83,30 +98,6 @@ PROGRESS_TEMPLATE, TIMED_PATH = 0, 1
 
 MAX_DELAY_FRAMES = 120
 """Longest reaction delay of the template [frames] (4 s at 30 Hz)."""
-
-
-def delayed(values: np.ndarray, frames: int) -> np.ndarray:
-    """``values`` ``frames`` steps late along time (the first value held before)."""
-    if frames <= 0:
-        return np.asarray(values)
-    values = np.asarray(values)
-    index = np.maximum(np.arange(len(values)) - frames, 0)
-    return values[index]
-
-
-def path_length(postures: np.ndarray) -> np.ndarray:
-    """Cumulative path length (T,) of a posture sequence (T, k): 0 at the first frame."""
-    z = np.asarray(postures, dtype=np.float64)
-    steps = np.linalg.norm(np.diff(z, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
-
-
-def smooth(values: np.ndarray, alpha: float) -> np.ndarray:
-    """Exponential moving average along time, starting at the first value (T, k)."""
-    out = np.array(values, dtype=np.float64)
-    for t in range(1, out.shape[0]):
-        out[t] = alpha * out[t - 1] + (1.0 - alpha) * out[t]
-    return out
 
 
 def alpha_for(smoothing_s: float, fps: float) -> float:
@@ -321,28 +312,25 @@ class ResponseState:
             # delay frames ago (the first frame's 0 before then)
             travel = ring[self._frame % len(ring)] if self._frame > self._delay else 0.0
             position = travel * self._scale * self._per_progress - 0.5
-            position = min(max(position, 0.0), self._bins - 1.0)
-            low = int(position)
-            frac = position - low
-            high = min(low + 1, self._bins - 1)
-            shape = self._template[low] * (1.0 - frac) + self._template[high] * frac
-            raw = raw + self._template_gain * shape
-        if self._smoothed is None:
-            self._smoothed = raw
-        else:
-            self._smoothed = self._alpha * self._smoothed + (1.0 - self._alpha) * raw
-        return self._smoothed.copy()
+            raw = raw + self._template_gain * self._row_at(position)
+        return self._smoothed_answer(raw)
 
     def _step_timed(self, answer: np.ndarray, actor_posture: np.ndarray) -> np.ndarray:
         phase = self._timed.step(actor_posture)
         raw = self._gain * answer
         if self._template_gain:
-            at = phase * (self._bins - 1)
-            low = min(int(at), self._bins - 1)
-            high = min(low + 1, self._bins - 1)
-            frac = at - low
-            shape = self._template[low] * (1.0 - frac) + self._template[high] * frac
-            raw = raw + self._template_gain * shape
+            raw = raw + self._template_gain * self._row_at(phase * (self._bins - 1))
+        return self._smoothed_answer(raw)
+
+    def _row_at(self, position: float) -> np.ndarray:
+        """The template (or path) at a fractional row, clamped to its ends, linear between."""
+        position = min(max(position, 0.0), self._bins - 1.0)
+        low = int(position)
+        high = min(low + 1, self._bins - 1)
+        frac = position - low
+        return self._template[low] * (1.0 - frac) + self._template[high] * frac
+
+    def _smoothed_answer(self, raw: np.ndarray) -> np.ndarray:
         if self._smoothed is None:
             self._smoothed = raw
         else:

@@ -32,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from nao_duet.interaction.sequences import delayed, path_length, smooth, steps
 from scipy.ndimage import gaussian_filter1d
 
 PROGRESS_BINS = 36
@@ -76,11 +77,6 @@ PATH_SMOOTHING = 2.0
 _FINE = 400
 
 
-def _lagged(x: np.ndarray, lag: int) -> np.ndarray:
-    """``x`` ``lag`` steps late, the first value held before."""
-    return x[np.maximum(np.arange(len(x)) - lag, 0)]
-
-
 def speed_features(actor_postures: np.ndarray, scale: float) -> np.ndarray:
     """Causal speed-predictor inputs (T, :data:`FEATURES`) of one actor posture sequence.
 
@@ -90,20 +86,15 @@ def speed_features(actor_postures: np.ndarray, scale: float) -> np.ndarray:
     """
     z = np.asarray(actor_postures, dtype=np.float64)
     n = len(z)
-    step = np.concatenate([[0.0], np.linalg.norm(np.diff(z, axis=0), axis=1)])
-    progress = np.cumsum(step) * scale
+    progress = path_length(z) * scale
     out = np.zeros((n, FEATURES))
     rows = np.arange(n)
     out[rows, np.minimum((progress * PROGRESS_PER_BIN).astype(int), PROGRESS_BINS - 1)] = 1.0
     out[rows, PROGRESS_BINS + np.minimum(rows // TIME_BIN_FRAMES, TIME_BINS - 1)] = 1.0
-    smoothed = np.empty(n)
-    acc = step[0] if n else 0.0
-    for t in range(n):
-        acc = SPEED_EMA * step[t] + (1.0 - SPEED_EMA) * acc
-        smoothed[t] = acc
+    smoothed = smooth(steps(z), 1.0 - SPEED_EMA)
     first = PROGRESS_BINS + TIME_BINS
     for j, lag in enumerate(SPEED_LAGS):
-        out[:, first + j] = _lagged(smoothed, lag)
+        out[:, first + j] = delayed(smoothed, lag)
     out[:, -1] = 1.0
     return out
 
@@ -232,7 +223,8 @@ class SpeedFeatureState:
         self._last = np.array(actor_posture, dtype=np.float64)
         self._travel += step
         t = self._frame
-        self._smoothed = step if t == 0 else SPEED_EMA * step + (1.0 - SPEED_EMA) * self._smoothed
+        past = 1.0 - SPEED_EMA  # as sequences.smooth weighs it
+        self._smoothed = step if t == 0 else past * self._smoothed + (1.0 - past) * step
         self._history[t % self._ring] = self._smoothed
         w = self._w
         progress = min(int(self._travel * self._scale * PROGRESS_PER_BIN), PROGRESS_BINS - 1)
