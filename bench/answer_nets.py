@@ -39,12 +39,10 @@ sys.path.insert(0, str(REPO))
 
 from nao_duet.interaction.bodyframe import to_body_frame  # noqa: E402
 from nao_duet.interaction.datasets import load_dataset  # noqa: E402
-from nao_duet.interaction.evaluate import per_frame_mpjpe_mm  # noqa: E402
 from nao_duet.interaction.layouts import HUMAN_INDEX  # noqa: E402
 from nao_duet.interaction.place import ReactorPlace  # noqa: E402
 from nao_duet.interaction.response import alpha_for, smooth  # noqa: E402
-from nao_duet.interaction.responsiveness import bootstrap, figures, recording_terms  # noqa: E402
-from responsive import folds  # noqa: E402  (bench/, beside this)
+from responsive import Pool, folds  # noqa: E402  (bench/, beside this)
 
 DEFAULT_DATA = REPO / ".." / "shared" / "data"
 CASES = ("sbu/punching", "sbu/kicking", "k3hi/punching", "k3hi/kicking")
@@ -166,36 +164,6 @@ def fit_net(fit, val, speed_weight, components, back, seed, steps=800):
     return net
 
 
-class Pooled:
-    """Per-recording sums of one answer over every fold."""
-
-    def __init__(self):
-        self.sums, self.counts, self.terms = [], [], []
-
-    def add(self, answer, recording):
-        errors = per_frame_mpjpe_mm(answer, recording.reactor)
-        self.sums.append(float(errors.sum()))
-        self.counts.append(errors.size)
-        self.terms.append(
-            recording_terms(answer, recording.reactor, recording.actor, recording.fps)
-        )
-
-    def report(self, draws):
-        sums, counts = np.array(self.sums), np.array(self.counts, float)
-        pick = np.random.default_rng(0).integers(0, sums.size, size=(draws, sums.size))
-        mpjpe = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-        f, ci = figures(self.terms), bootstrap(self.terms, draws)
-        return {
-            "mpjpe_mm": float(sums.sum() / counts.sum()),
-            "mpjpe_ci95_mm": [float(v) for v in np.percentile(mpjpe, [2.5, 97.5])],
-            "amplitude": f["amplitude"],
-            "amplitude_ci95": ci["amplitude"],
-            "speed_corr": f["speed_corr"],
-            "speed_corr_ci95": ci["speed_corr"],
-            "delay_s": f["delay_s"],
-        }
-
-
 class Spaces:
     """One training fold's posture spaces and scalings."""
 
@@ -246,14 +214,15 @@ def baselines(train: list[Prepared], test: list[Prepared], pools: dict) -> None:
     by_time = total / np.maximum(count, 1)[:, None, None]
     for p in test:
         frames = len(p.reactor)
-        pools["mean_pose"].add(np.repeat(mean_pose[None], frames, 0), p.recording)
-        pools["time_mean"].add(by_time[np.minimum(np.arange(frames), longest - 1)], p.recording)
+        pools["mean_pose"].add_answer(np.repeat(mean_pose[None], frames, 0), p.recording)
+        by_frame = by_time[np.minimum(np.arange(frames), longest - 1)]
+        pools["time_mean"].add_answer(by_frame, p.recording)
 
 
 def run_case(data, case, seed, draws, fold_limit=None):
     dataset, interaction = case.split("/")
     recordings = load_dataset(data, interaction, [dataset])
-    pools = {name: Pooled() for name in ("mean_pose", "time_mean", *CANDIDATES)}
+    pools = {name: Pool() for name in ("mean_pose", "time_mean", *CANDIDATES)}
     alpha = alpha_for(SMOOTHING_S, recordings[0].fps)
     for _, train, test in folds(recordings, fold_limit):
         train, test = [Prepared(r) for r in train], [Prepared(r) for r in test]
@@ -265,7 +234,7 @@ def run_case(data, case, seed, draws, fold_limit=None):
             components = COMPONENTS if weight is None else 0
             net = fit_net(spaces.fit, spaces.val, weight or 0.0, components, spaces.back, seed)
             for p in test:
-                pools[name].add(spaces.answer(net, p, alpha), p.recording)
+                pools[name].add_answer(spaces.answer(net, p, alpha), p.recording)
     out = {name: pool.report(draws) for name, pool in pools.items()}
     best = min(out["mean_pose"]["mpjpe_mm"], out["time_mean"]["mpjpe_mm"])
     for name in CANDIDATES:

@@ -116,29 +116,39 @@ class Pool:
 
     def add(self, predictor, recording, model):
         answer = predict_recording(predictor, recording)
-        errors = per_frame_mpjpe_mm(answer, recording.reactor)
         own = isinstance(predictor, ModelPredictor) and predictor.model is model
         guess = predicted_postures(model, recording) if own else unturned_postures(model, answer)
         low = lowdim_errors(guess, reactor_postures(model, recording.reactor))
+        self.add_answer(answer, recording, float(low.sum()))
+
+    def add_answer(self, answer, recording, low_sum=None):
+        """One recording's answer (T, 15, 3) [m]; ``low_sum``: its summed low-dim error, or
+        None where the answer has no posture space (the low-dim figures are then None)."""
+        errors = per_frame_mpjpe_mm(answer, recording.reactor)
         self.sums.append(float(errors.sum()))
         self.counts.append(errors.size)
-        self.low.append(float(low.sum()))
+        self.low.append(low_sum)
         self.terms.append(
             recording_terms(answer, recording.reactor, recording.actor, recording.fps)
         )
 
     def report(self, draws):
-        sums, counts, low = np.array(self.sums), np.array(self.counts, float), np.array(self.low)
+        sums, counts = np.array(self.sums), np.array(self.counts, float)
         rng = np.random.default_rng(0)
         pick = rng.integers(0, sums.size, size=(draws, sums.size))
         mpjpe = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-        low_d = low[pick].sum(axis=1) / counts[pick].sum(axis=1)
+        lowdim, lowdim_ci = None, None
+        if None not in self.low:
+            low = np.array(self.low, float)
+            low_d = low[pick].sum(axis=1) / counts[pick].sum(axis=1)
+            lowdim = float(low.sum() / counts.sum())
+            lowdim_ci = [float(v) for v in np.percentile(low_d, [2.5, 97.5])]
         f, ci = figures(self.terms), bootstrap(self.terms, draws)
         return {
             "mpjpe_mm": float(sums.sum() / counts.sum()),
             "mpjpe_ci95_mm": [float(v) for v in np.percentile(mpjpe, [2.5, 97.5])],
-            "lowdim_err": float(low.sum() / counts.sum()),
-            "lowdim_ci95": [float(v) for v in np.percentile(low_d, [2.5, 97.5])],
+            "lowdim_err": lowdim,
+            "lowdim_ci95": lowdim_ci,
             "amplitude": f["amplitude"],
             "amplitude_ci95": ci["amplitude"],
             "speed_corr": f["speed_corr"],

@@ -244,15 +244,15 @@ def run_case(data: pathlib.Path, case: str) -> dict:
             pairs = []
             for train, test in folds(recs):
                 median = float(np.median([progress[i][-1] for i in train]))
-                x = np.concatenate([features(a[i], median, g[i], d[i]) for i in train])
-                y = np.concatenate(
-                    [
-                        (s[i] - s[i].mean()) / ((s[i].std() + 1e-9) if target == "norm" else 1)
-                        for i in train
-                    ]
-                )
-                w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ y)
-                pairs += [(features(a[i], median, g[i], d[i]) @ w, s[i]) for i in test]
+
+                def inputs(i, median=median):
+                    return features(a[i], median, g[i], d[i])
+
+                def target_of(i, target=target):
+                    return normalised(s[i]) if target == "norm" else s[i] - s[i].mean()
+
+                found = ridge_pairs(inputs, train, test, target_of, lam)
+                pairs += [(p, s[i]) for p, i in found]
             out[f"ridge_{target}_lambda_{lam:g}"] = pooled(pairs)
             kept[f"ridge_{target}_lambda_{lam:g}"] = interval(pairs)
     near = [approach(r) for r in recs]
