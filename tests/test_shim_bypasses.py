@@ -151,6 +151,30 @@ def _set_angles_taken_late(sim, motion, joint: str, value: float, fraction: floa
     sim.call("MockRobot.clearFaults", [])
 
 
+def _outcome(send, *named: str) -> str:
+    """Send one command (``send()``): "forwarded", "refused" when the shim refused it
+    naming every one of ``named``, or else what the refusal said."""
+    try:
+        send()
+    except RemoteError as exc:
+        assert exc.type_name == "SafetyRefused", exc
+        if all(n in exc.message for n in named):
+            return "refused"
+        return f"refused without naming {', '.join(named)}: {exc.message}"
+    return "forwarded"
+
+
+def _assert_clamped_or_refused(sim, policy: str, outcome: str, clamps, joint: str, kind: str):
+    """The simulated NAO recorded no violation, and the shim clamped ``joint`` (``kind``)
+    under the clamp policy or refused the command under the refuse policy."""
+    found = violations(sim)
+    assert found == [], str(found)
+    if policy == "clamp":
+        assert clamps.get(joint, {}).get(kind, 0) >= 1
+    else:
+        assert outcome == "refused"
+
+
 def _interpolate_from_a_moving_joint(session, target: float) -> str:
     """HeadYaw on its slow way to ``target``: an angleInterpolation whose first keyframe
     is only just reachable from the measured angle; how the shim answered it."""
@@ -208,20 +232,11 @@ def test_a_coupled_command_while_its_pair_heads_for_an_unanswered_target(sim, st
             lambda: motion.getAngles("RAnklePitch", True)[0] < before - 0.02,
             what="RAnklePitch to move",
         )
-        try:
-            motion.setAngles("RAnkleRoll", 0.35, 0.1)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            named = "RAnkleRoll" in exc.message and f"{PITCH_LATE:.6g}" in exc.message
-            outcome = "refused" if named else f"refused without naming it: {exc.message}"
+        outcome = _outcome(
+            lambda: motion.setAngles("RAnkleRoll", 0.35, 0.1), "RAnkleRoll", f"{PITCH_LATE:.6g}"
+        )
         clamps = session.call("Shim.getStatus")["clamps"]
-    found = violations(sim)
-    assert found == [], str(found)
-    if policy == "clamp":
-        assert clamps.get("RAnkleRoll", {}).get("coupled", 0) >= 1
-    else:
-        assert outcome == "refused"
+    _assert_clamped_or_refused(sim, policy, outcome, clamps, "RAnkleRoll", "coupled")
 
 
 PITCH_OVERTAKEN = -0.75
@@ -249,24 +264,15 @@ def test_a_timed_out_command_that_reaches_naoqi_after_a_later_one_still_counts(
         time.sleep(0.3)  # so that the steps to -0.9 and -0.75 are within max velocity
         _set_angles_taken_late(sim, motion, "RAnklePitch", PITCH_LATE, 0.05, 0.6)
         motion.setAngles("RAnklePitch", PITCH_OVERTAKEN, 0.05)  # NAOqi takes it first
-        try:
-            motion.setAngles("RAnkleRoll", 0.28, 0.1)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            named = "RAnkleRoll" in exc.message and f"{PITCH_LATE:.6g}" in exc.message
-            outcome = "refused" if named else f"refused without naming it: {exc.message}"
+        outcome = _outcome(
+            lambda: motion.setAngles("RAnkleRoll", 0.28, 0.1), "RAnkleRoll", f"{PITCH_LATE:.6g}"
+        )
         clamps = session.call("Shim.getStatus")["clamps"]
         wait_for(
             lambda: abs(sim.snapshot()["target"][pitch] - PITCH_LATE) < 1e-9,
             what="the timed-out setAngles to reach the simulated NAO",
         )
-    found = violations(sim)
-    assert found == [], str(found)
-    if policy == "clamp":
-        assert clamps.get("RAnkleRoll", {}).get("coupled", 0) >= 1
-    else:
-        assert outcome == "refused"
+    _assert_clamped_or_refused(sim, policy, outcome, clamps, "RAnkleRoll", "coupled")
 
 
 def test_a_motion_that_fails_late_keeps_the_other_joints_commands(sim, start_shim):
@@ -442,12 +448,10 @@ def test_a_first_keyframe_of_a_joint_that_keeps_its_interpolation_target_while_l
         )
         measured = motion.getAngles("LElbowRoll", True)[0]
         first = measured + speed * 0.05 * (1 - 1e-5)  # away from -1.5
-        try:
-            motion.angleInterpolation("LElbowRoll", [first], [0.05], True)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            outcome = "refused" if "may still be moving to -1.5 rad" in exc.message else exc.message
+        outcome = _outcome(
+            lambda: motion.angleInterpolation("LElbowRoll", [first], [0.05], True),
+            "may still be moving to -1.5 rad",
+        )
         clamps = session.call("Shim.getStatus")["clamps"]
     found = violations(sim)
     assert found == [], str(found)
@@ -499,12 +503,7 @@ def test_a_first_keyframe_of_a_joint_limp_before_a_whole_body_rest(sim, start_sh
         first = measured - sign * elbow.max_velocity * 0.05 * (1 - 1e-5)  # away from it
         assert elbow.lower < first < elbow.upper
         before = _velocity_clamps(session, "LElbowRoll")
-        try:
-            motion.angleInterpolation("LElbowRoll", [first], [0.05], True)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            outcome = "refused"
+        outcome = _outcome(lambda: motion.angleInterpolation("LElbowRoll", [first], [0.05], True))
         clamped = _velocity_clamps(session, "LElbowRoll") - before
     found = violations(sim)
     assert found == [], str(found)
@@ -524,19 +523,11 @@ def test_a_coupled_command_beside_a_joint_limp_before_a_whole_body_rest(sim, sta
         motion = session.service("ALMotion")
         motion.rest()
         motion.setStiffnesses("LAnklePitch", 1.0)
-        try:
-            motion.angleInterpolationWithSpeed("LAnklePitch", -1.1, 0.3)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            outcome = "refused" if "LAnkleRoll" in exc.message else exc.message
+        outcome = _outcome(
+            lambda: motion.angleInterpolationWithSpeed("LAnklePitch", -1.1, 0.3), "LAnkleRoll"
+        )
         clamps = session.call("Shim.getStatus")["clamps"]
-    found = violations(sim)
-    assert found == [], str(found)
-    if policy == "clamp":
-        assert clamps.get("LAnkleRoll", {}).get("coupled", 0) >= 1
-    else:
-        assert outcome == "refused"
+    _assert_clamped_or_refused(sim, policy, outcome, clamps, "LAnkleRoll", "coupled")
 
 
 def _velocity_clamps(session, joint: str) -> int:
@@ -558,12 +549,7 @@ def test_a_first_keyframe_from_a_joint_beyond_its_range(sim, start_shim):
         motion.setStiffnesses("LArm", 0.0)
         motion.setAngles("LElbowRoll", -0.3, 0.5)
         before = _velocity_clamps(session, "LElbowRoll")
-        try:
-            motion.angleInterpolation("LElbowRoll", [-0.25], [0.035], True)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            outcome = "refused"
+        outcome = _outcome(lambda: motion.angleInterpolation("LElbowRoll", [-0.25], [0.035], True))
         clamped = _velocity_clamps(session, "LElbowRoll") - before
     found = violations(sim)
     assert found == [], str(found)
@@ -613,19 +599,9 @@ def test_a_step_after_an_unanswered_command_is_checked_from_it_too(sim, start_sh
         time.sleep(0.6)  # so that the step to 2.0 is within max velocity
         _set_angles_taken_late(sim, motion, "HeadYaw", 2.0, 1.0, 0.15)
         wait_for(lambda: motion.getAngles("HeadYaw", True)[0] > -1.9, what="HeadYaw to move")
-        try:
-            motion.setAngles("HeadYaw", -2.0, 1.0)
-            outcome = "forwarded"
-        except RemoteError as exc:
-            assert exc.type_name == "SafetyRefused", exc
-            outcome = "refused" if "answer never came" in exc.message else exc.message
+        outcome = _outcome(lambda: motion.setAngles("HeadYaw", -2.0, 1.0), "answer never came")
         clamps = session.call("Shim.getStatus")["clamps"]
-    found = violations(sim)
-    assert found == [], str(found)
-    if policy == "clamp":
-        assert clamps.get("HeadYaw", {}).get("velocity", 0) >= 1
-    else:
-        assert outcome == "refused"
+    _assert_clamped_or_refused(sim, policy, outcome, clamps, "HeadYaw", "velocity")
 
 
 # ------------------------------------------------------------------------------ 3. power
